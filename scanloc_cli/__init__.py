@@ -1,0 +1,1 @@
+"""The ``scanloc`` command-line application (click). Wires formats and pipelines together."""
