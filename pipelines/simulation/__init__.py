@@ -1,0 +1,1 @@
+"""Synthetic robot logs with exact ground truth (``scanloc simulate``)."""

@@ -1,0 +1,55 @@
+"""The contract every simulated scenario fulfils.
+
+A scenario is pure computation: it yields time-ordered ``(topic, log_ns, record)``
+tuples (records from :mod:`formats.records`) and returns side files (e.g. a prior
+map as PLY bytes) for the CLI to write. It never touches the file system, so the
+same seed always gives the same messages and thus the same bytes on disk.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from typing import Any
+
+
+@dataclass(frozen=True)
+class SimulatedLog:
+    """What a scenario produces.
+
+    Attributes:
+        messages: lazily generated ``(topic, log_ns, record)`` in non-decreasing
+            ``log_ns``; generating it must not hold the whole log in memory.
+        side_files: file name (relative to the log, e.g. ``"map.ply"``) -> bytes.
+        truth: scenario-specific exact ground truth for tests (e.g. segments,
+            landmark positions, commanded wheel speeds); never written to the log.
+    """
+
+    messages: Iterator[tuple[str, int, Any]]
+    side_files: dict[str, bytes] = field(default_factory=dict)
+    truth: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A named scenario: ``make(seed, duration_s, **options)`` builds a :class:`SimulatedLog`.
+
+    ``description`` is what ``scanloc simulate --list`` prints: world, trajectory,
+    sensors with rates and noise, and what the scenario tests.
+    """
+
+    name: str
+    summary: str
+    description: str
+    default_duration_s: float
+    make: Callable[..., SimulatedLog]
+
+
+SCENARIOS: dict[str, Scenario] = {}
+
+
+def register(scenario: Scenario) -> Scenario:
+    if scenario.name in SCENARIOS:
+        raise ValueError(f"scenario {scenario.name!r} registered twice")
+    SCENARIOS[scenario.name] = scenario
+    return scenario
