@@ -2,7 +2,7 @@
 
 A scenario is pure computation: it yields time-ordered ``(topic, log_ns, record)``
 tuples (records from :mod:`formats.records`) and returns side files (e.g. a prior
-map as PLY bytes) for the CLI to write. It never touches the file system, so the
+map as a :class:`PlyMap`) for the CLI to write. It never touches the file system, so the
 same seed always gives the same messages and thus the same bytes on disk.
 """
 
@@ -12,6 +12,21 @@ from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from typing import Any
 
+import numpy as np
+
+
+@dataclass(frozen=True)
+class PlyMap:
+    """A point-cloud map side file: world-frame points with unit normals.
+
+    Attributes:
+        points: ``(N, 3)`` float64, metres, world frame.
+        normals: ``(N, 3)`` float64, unit length.
+    """
+
+    points: np.ndarray
+    normals: np.ndarray
+
 
 @dataclass(frozen=True)
 class SimulatedLog:
@@ -20,13 +35,16 @@ class SimulatedLog:
     Attributes:
         messages: lazily generated ``(topic, log_ns, record)`` in non-decreasing
             ``log_ns``; generating it must not hold the whole log in memory.
-        side_files: file name (relative to the log, e.g. ``"map.ply"``) -> bytes.
+        side_files: file suffix -> value; the CLI writes each beside the log as
+            ``<log stem><suffix>`` and serialises it by the suffix's extension:
+            ``".map.ply"`` -> :class:`PlyMap` (binary PLY with normals),
+            ``".json"`` -> a JSON-serialisable value. Keeps scenarios free of I/O.
         truth: scenario-specific exact ground truth for tests (e.g. segments,
             landmark positions, commanded wheel speeds); never written to the log.
     """
 
     messages: Iterator[tuple[str, int, Any]]
-    side_files: dict[str, bytes] = field(default_factory=dict)
+    side_files: dict[str, Any] = field(default_factory=dict)
     truth: dict[str, Any] = field(default_factory=dict)
 
 
