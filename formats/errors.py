@@ -67,6 +67,21 @@ class LogFormatError(DataError):
         super().__init__(f"{where}: {reason}")
 
 
+class FileFormatError(DataError):
+    """A text or result file (TUM, covariance, CSV, JSON) holds bad content.
+
+    The message reads ``path:line: reason`` (line 1-based) when the line is known,
+    else ``path: reason``.
+    """
+
+    def __init__(self, path: object, reason: str, *, line: int | None = None) -> None:
+        self.path = str(path)
+        self.reason = reason
+        self.line = line
+        where = self.path if line is None else f"{self.path}:{line}"
+        super().__init__(f"{where}: {reason}")
+
+
 class TopicError(UsageError):
     """A role has no topic, or several candidates, or a named topic does not exist."""
 
