@@ -1,0 +1,190 @@
+"""SO(3) and SE(3) helpers used by every estimator.
+
+Conventions:
+- ``S(x)`` (:func:`hat`) is the 3x3 skew matrix with ``S(x) y = x × y``; :func:`vee` inverts it.
+- Tangent vectors of SE(3) are ordered ``(rotation, translation)``, i.e. ``xi = (phi, rho)``,
+  matching the filters' state order ``(ζ_R, ζ_p)``.
+- Quaternions are ``quat_xyzw`` (ROS order).
+- A pose is either a 4x4 matrix ``T_a_b`` (maps points from frame b to frame a) or a pair
+  ``(R, p)``.
+
+All functions take and return float64 numpy arrays and work on single elements; the few batched
+helpers say so.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+# Below this angle (rad) the closed forms lose digits to cancellation; the truncated series used
+# instead are exact to double precision there (next term O(θ³) < 1e-18).
+_SMALL_ANGLE_RAD = 1e-6
+
+
+def hat(x: np.ndarray) -> np.ndarray:
+    """Skew-symmetric matrix S(x), ``(3,) -> (3, 3)``, so that ``S(x) @ y == np.cross(x, y)``."""
+    return np.array([[0.0, -x[2], x[1]], [x[2], 0.0, -x[0]], [-x[1], x[0], 0.0]])
+
+
+def vee(S: np.ndarray) -> np.ndarray:
+    """Inverse of :func:`hat`: ``(3, 3) -> (3,)``; uses the antisymmetric part of ``S``."""
+    return 0.5 * np.array([S[2, 1] - S[1, 2], S[0, 2] - S[2, 0], S[1, 0] - S[0, 1]])
+
+
+def so3_exp(phi: np.ndarray) -> np.ndarray:
+    """Rotation matrix ``exp(S(phi))`` (Rodrigues), ``(3,) rad -> (3, 3)``."""
+    phi = np.asarray(phi, dtype=np.float64)
+    theta = float(np.linalg.norm(phi))
+    K = hat(phi)
+    if theta < _SMALL_ANGLE_RAD:
+        # Taylor: I + K + K²/2 (error O(θ³) ≈ 1e-18)
+        return np.eye(3) + K + 0.5 * K @ K
+    a = np.sin(theta) / theta
+    b = (1.0 - np.cos(theta)) / theta**2
+    return np.eye(3) + a * K + b * K @ K
+
+
+def so3_log(R: np.ndarray) -> np.ndarray:
+    """Rotation vector ``phi`` (rad, ``|phi| <= π``) with ``so3_exp(phi) == R``; ``(3, 3) -> (3,)``.
+
+    Handles the small-angle case (series) and angles near π (axis from the symmetric part).
+    """
+    R = np.asarray(R, dtype=np.float64)
+    cos_theta = float(np.clip(0.5 * (np.trace(R) - 1.0), -1.0, 1.0))
+    w = vee(R - R.T)  # = 2 sin θ · axis; S⁻¹(π(R)) = w / 2 (paper's projection)
+    sin_theta = 0.5 * float(np.linalg.norm(w))
+    theta = float(np.arctan2(sin_theta, cos_theta))
+    if theta < _SMALL_ANGLE_RAD:
+        return 0.5 * w * (1.0 + theta**2 / 6.0)
+    if np.pi - theta > 1e-3:
+        return theta / (2.0 * sin_theta) * w
+    # Near π: sym(R) = cos θ I + (1 - cos θ) a aᵀ; take the axis from its largest diagonal entry.
+    B = (0.5 * (R + R.T) - cos_theta * np.eye(3)) / (1.0 - cos_theta)
+    k = int(np.argmax(np.diag(B)))
+    axis = B[:, k] / np.sqrt(max(B[k, k], 1e-300))
+    axis /= np.linalg.norm(axis)
+    if np.dot(axis, w) < 0.0:  # pick the sign consistent with the (tiny) antisymmetric part
+        axis = -axis
+    return theta * axis
+
+
+def so3_right_jacobian(phi: np.ndarray) -> np.ndarray:
+    """Right Jacobian J_r(phi) of SO(3): ``exp(phi + d) ≈ exp(phi) exp(J_r(phi) d)``."""
+    phi = np.asarray(phi, dtype=np.float64)
+    theta = float(np.linalg.norm(phi))
+    K = hat(phi)
+    if theta < _SMALL_ANGLE_RAD:
+        return np.eye(3) - 0.5 * K + K @ K / 6.0
+    return (
+        np.eye(3)
+        - (1.0 - np.cos(theta)) / theta**2 * K
+        + (theta - np.sin(theta)) / theta**3 * K @ K
+    )
+
+
+def _so3_left_jacobian(phi: np.ndarray) -> np.ndarray:
+    # J_l(phi) = J_r(-phi); the "V" matrix of the SE(3) exponential.
+    return so3_right_jacobian(-np.asarray(phi, dtype=np.float64))
+
+
+def pose(R: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """4x4 homogeneous matrix from a rotation ``(3, 3)`` and a translation ``(3,)``."""
+    T = np.eye(4)
+    T[:3, :3] = R
+    T[:3, 3] = p
+    return T
+
+
+def pose_inv(T: np.ndarray) -> np.ndarray:
+    """Inverse of a 4x4 rigid transform (exact, without a general matrix inverse)."""
+    R, p = T[:3, :3], T[:3, 3]
+    return pose(R.T, -R.T @ p)
+
+
+def se3_exp(xi: np.ndarray) -> np.ndarray:
+    """``exp`` of a twist ``xi = (phi, rho)`` ``(6,)`` -> 4x4 matrix ``[[exp(phi), V rho], [0, 1]]``."""
+    xi = np.asarray(xi, dtype=np.float64)
+    phi, rho = xi[:3], xi[3:]
+    return pose(so3_exp(phi), _so3_left_jacobian(phi) @ rho)
+
+
+def se3_log(T: np.ndarray) -> np.ndarray:
+    """Inverse of :func:`se3_exp`: 4x4 -> ``(phi, rho)`` ``(6,)``."""
+    phi = so3_log(T[:3, :3])
+    rho = np.linalg.solve(_so3_left_jacobian(phi), T[:3, 3])
+    return np.concatenate([phi, rho])
+
+
+def se3_adjoint(T: np.ndarray) -> np.ndarray:
+    """Adjoint ``Ad_T`` (6x6, order rotation then translation): ``T exp(xi) T⁻¹ = exp(Ad_T xi)``.
+
+    ``Ad_T = [[R, 0], [S(p) R, R]]``. Used to move twists and covariances between frames.
+    """
+    R, p = T[:3, :3], T[:3, 3]
+    Ad = np.zeros((6, 6))
+    Ad[:3, :3] = R
+    Ad[3:, 3:] = R
+    Ad[3:, :3] = hat(p) @ R
+    return Ad
+
+
+def se3_ad(xi: np.ndarray) -> np.ndarray:
+    """Small adjoint ``ad_xi`` (6x6) of a twist ``(omega, v)``: ``[[S(omega), 0], [S(v), S(omega)]]``."""
+    ad = np.zeros((6, 6))
+    ad[:3, :3] = hat(xi[:3])
+    ad[3:, 3:] = hat(xi[:3])
+    ad[3:, :3] = hat(xi[3:])
+    return ad
+
+
+def pose_error_body(R_hat: np.ndarray, p_hat: np.ndarray, R: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """Right (body-frame) error ``xi`` with ``(R, p) = (R_hat exp(S(xi_R)), p_hat + R_hat xi_p)``.
+
+    This is the one convention every filter reports its covariance in (see ``docs/icp.md``):
+    ``xi = (log(R_hatᵀ R), R_hatᵀ (p - p_hat))`` ``(6,)``, rad then m. A NEES is
+    ``xiᵀ P⁻¹ xi`` with ``P`` the reported body-frame covariance.
+    """
+    return np.concatenate([so3_log(R_hat.T @ R), R_hat.T @ (p - p_hat)])
+
+
+def quat_to_matrix(quat_xyzw: np.ndarray) -> np.ndarray:
+    """Rotation matrix ``(3, 3)`` from a quaternion ``(4,)`` xyzw (normalised first)."""
+    q = np.asarray(quat_xyzw, dtype=np.float64)
+    n = float(np.linalg.norm(q))
+    if not np.isfinite(n) or n == 0.0:
+        raise ValueError(f"quaternion must be finite and non-zero, got {q.tolist()}")
+    x, y, z, w = q / n
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
+def matrix_to_quat(R: np.ndarray) -> np.ndarray:
+    """Quaternion xyzw ``(4,)`` with ``w >= 0`` from a rotation matrix (Shepperd's method)."""
+    R = np.asarray(R, dtype=np.float64)
+    tr = float(np.trace(R))
+    if tr > 0.0:
+        s = 2.0 * np.sqrt(tr + 1.0)
+        q = np.array([(R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s, (R[1, 0] - R[0, 1]) / s, 0.25 * s])
+    else:
+        i = int(np.argmax(np.diag(R)))
+        j, k = (i + 1) % 3, (i + 2) % 3
+        s = 2.0 * np.sqrt(max(1.0 + R[i, i] - R[j, j] - R[k, k], 1e-300))
+        q = np.zeros(4)
+        q[i] = 0.25 * s
+        q[j] = (R[j, i] + R[i, j]) / s
+        q[k] = (R[k, i] + R[i, k]) / s
+        q[3] = (R[k, j] - R[j, k]) / s
+    q /= np.linalg.norm(q)
+    return -q if q[3] < 0.0 else q
+
+
+def project_to_so3(M: np.ndarray) -> np.ndarray:
+    """Nearest rotation matrix to ``M`` ``(3, 3)`` in Frobenius norm (SVD)."""
+    U, _, Vt = np.linalg.svd(M)
+    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))])
+    return U @ D @ Vt
