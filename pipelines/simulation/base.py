@@ -9,10 +9,14 @@ same seed always gives the same messages and thus the same bytes on disk.
 from __future__ import annotations
 
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass, field
-from typing import Any
+from dataclasses import dataclass, field, fields
+from typing import Any, TypeVar
 
 import numpy as np
+
+from formats.errors import ConfigError
+
+T = TypeVar("T")
 
 
 @dataclass(frozen=True)
@@ -71,3 +75,39 @@ def register(scenario: Scenario) -> Scenario:
         raise ValueError(f"scenario {scenario.name!r} registered twice")
     SCENARIOS[scenario.name] = scenario
     return scenario
+
+
+def parse_options(cls: type[T], options: dict[str, Any], *, scenario: str) -> T:
+    """Build the frozen options dataclass ``cls`` from ``options``.
+
+    Values may be given typed or as strings (``--set key=value`` on the command
+    line); strings are converted to the field's type (``int``, ``float``, ``bool``
+    as ``true/false/1/0``, ``str``).
+
+    Raises:
+        ConfigError: unknown key (the message lists the known ones) or a value that
+            does not convert.
+    """
+    known = {f.name: f for f in fields(cls)}  # type: ignore[arg-type]
+    values: dict[str, Any] = {}
+    for key, raw in options.items():
+        if key not in known:
+            raise ConfigError(f"scenario {scenario}: unknown option {key!r}; "
+                              f"known: {', '.join(sorted(known))}")
+        default = getattr(cls(), key)
+        values[key] = _convert(raw, type(default), scenario, key)
+    return cls(**values)
+
+
+def _convert(raw: Any, kind: type, scenario: str, key: str) -> Any:
+    if not isinstance(raw, str) or kind is str:
+        return raw
+    try:
+        if kind is bool:
+            if raw.lower() not in ("true", "false", "1", "0"):
+                raise ValueError(raw)
+            return raw.lower() in ("true", "1")
+        return kind(raw)
+    except ValueError as err:
+        raise ConfigError(f"scenario {scenario}: option {key}={raw!r}: expected "
+                          f"{kind.__name__}") from err
