@@ -1,0 +1,382 @@
+"""Decode ROS messages from any backend into :mod:`formats.records` values.
+
+Three backends hand us differently shaped objects for the same message:
+rosbags dataclasses (ROS 1 and ROS 2 bags: ``sec/nanosec`` stamps, numpy arrays,
+upper-case ``K`` in ROS 1 ``CameraInfo``), ``mcap_ros2`` dynamic objects (lists,
+``bytes`` for ``uint8[]``) and ``mcap_ros1`` genpy-like objects (``secs/nsecs``,
+``bytes``). The small accessors below hide those differences.
+
+Validation choices (see ``docs/formats.md``):
+
+- NaN/inf is an error in poses, twists, IMU, joint states, transforms, camera
+  intrinsics; it is legitimate in cloud points, depth pixels and laser ranges /
+  intensities; ``NavSatFix`` may carry NaN altitude (unknown), NaN covariance
+  when its type is 0 (unknown) and NaN latitude/longitude when status is -1 (no fix).
+- ``PointCloud2`` / ``Image``: declared sizes are checked against the data
+  length with integer arithmetic before any array is allocated.
+- Depth: ``16UC1`` millimetres -> metres with 0 -> NaN; ``32FC1`` metres with
+  0, negative and non-finite -> NaN.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from formats import records as r
+from formats.encode import DEPTH_ENCODINGS, IMAGE_ENCODINGS, POINTFIELD_DTYPES
+from formats.errors import DataError
+
+
+class DecodeError(DataError):
+    """A message is undecodable or holds invalid values (the reader adds file/topic/index)."""
+
+
+def normalize_msgtype(name: str) -> str:
+    """``sensor_msgs/PointCloud2`` or ``sensor_msgs/msg/PointCloud2`` -> the latter."""
+    parts = name.split("/")
+    if len(parts) == 2:
+        return f"{parts[0]}/msg/{parts[1]}"
+    return name
+
+
+# --- accessors -------------------------------------------------------------------------------
+
+
+def _f(obj: Any, name: str) -> Any:
+    """Field ``name`` of a message, whatever the backend's spelling (``k`` / ``K``)."""
+    try:
+        return getattr(obj, name)
+    except AttributeError:
+        pass
+    try:
+        return getattr(obj, name.upper())
+    except AttributeError:
+        raise DecodeError(f"message has no field {name!r}") from None
+
+
+def stamp_ns(t: Any) -> int:
+    """``builtin_interfaces/Time`` (``sec/nanosec``) or ROS 1 time (``secs/nsecs``) in ns."""
+    if hasattr(t, "nanosec"):
+        return int(t.sec) * 1_000_000_000 + int(t.nanosec)
+    return int(t.secs) * 1_000_000_000 + int(t.nsecs)
+
+
+def header_of(msg: Any) -> r.Header:
+    h = _f(msg, "header")
+    return r.Header(stamp_ns(_f(h, "stamp")), str(_f(h, "frame_id")))
+
+
+def raw_bytes(data: Any) -> memoryview:
+    """A ``uint8[]`` field as a read-only byte view (ndarray, bytes or list)."""
+    if isinstance(data, np.ndarray):
+        return memoryview(np.ascontiguousarray(data, dtype=np.uint8)).cast("B")
+    if isinstance(data, (bytes, bytearray, memoryview)):
+        return memoryview(data).cast("B")
+    return memoryview(bytes(data))
+
+
+def floats(v: Any, n: int | None = None, *, what: str, finite: bool = True) -> np.ndarray:
+    out = np.array(v, dtype=np.float64).reshape(-1)
+    if n is not None and out.shape[0] != n:
+        raise DecodeError(f"{what}: expected {n} values, found {out.shape[0]}")
+    if finite and not np.all(np.isfinite(out)):
+        raise DecodeError(f"{what} holds NaN/inf")
+    return out
+
+
+def _vec3(v: Any, what: str) -> np.ndarray:
+    return floats([_f(v, "x"), _f(v, "y"), _f(v, "z")], what=what)
+
+
+def _quat(q: Any, what: str) -> np.ndarray:
+    return floats([_f(q, "x"), _f(q, "y"), _f(q, "z"), _f(q, "w")], what=what)
+
+
+def _mat(v: Any, n: int, what: str, *, finite: bool = True) -> np.ndarray:
+    return floats(v, n * n, what=what, finite=finite).reshape(n, n)
+
+
+# --- point clouds and images -----------------------------------------------------------------
+
+
+def decode_pointcloud(msg: Any) -> r.PointCloud:
+    """``sensor_msgs/PointCloud2`` -> :class:`PointCloud` (see module notes on validation)."""
+    height, width = int(_f(msg, "height")), int(_f(msg, "width"))
+    point_step, row_step = int(_f(msg, "point_step")), int(_f(msg, "row_step"))
+    data = raw_bytes(_f(msg, "data"))
+    # integer checks first: never allocate what the header claims before it matches the data
+    if height * row_step != len(data):
+        raise DecodeError(
+            f"PointCloud2 declares height*row_step = {height}*{row_step} = {height * row_step} "
+            f"bytes, data has {len(data)}")
+    if row_step < width * point_step:
+        raise DecodeError(
+            f"PointCloud2 row_step {row_step} < width*point_step = {width}*{point_step}")
+    order = ">" if bool(_f(msg, "is_bigendian")) else "<"
+    names, formats, offsets = [], [], []
+    for pf in _f(msg, "fields"):
+        name, datatype = str(_f(pf, "name")), int(_f(pf, "datatype"))
+        offset, count = int(_f(pf, "offset")), int(_f(pf, "count"))
+        if datatype not in POINTFIELD_DTYPES:
+            raise DecodeError(f"PointCloud2 field {name!r}: unknown datatype {datatype}")
+        base = POINTFIELD_DTYPES[datatype].newbyteorder(order)
+        if count < 1 or offset < 0 or offset + base.itemsize * count > point_step:
+            raise DecodeError(
+                f"PointCloud2 field {name!r} (offset {offset}, count {count}) "
+                f"does not fit point_step {point_step}")
+        if name in names:
+            raise DecodeError(f"PointCloud2 field {name!r} appears twice")
+        names.append(name)
+        formats.append((base, (count,)) if count > 1 else base)
+        offsets.append(offset)
+    shape = (height, width) if height > 1 else (height * width,)
+    fields: dict[str, np.ndarray] = {}
+    if names and height * width > 0:
+        dt = np.dtype({"names": names, "formats": formats, "offsets": offsets,
+                       "itemsize": point_step})
+        rows = np.frombuffer(data, dtype=np.uint8).reshape(height, row_step)
+        pts = rows[:, : width * point_step].view(dt).reshape(height, width)
+        for name in names:
+            col = pts[name]
+            native = col.dtype.base.newbyteorder("=")
+            fields[name] = col.astype(native).reshape(shape + col.shape[2:])
+    else:
+        for name, fmt in zip(names, formats):
+            base, extra = (fmt[0], fmt[1]) if isinstance(fmt, tuple) else (fmt, ())
+            fields[name] = np.zeros(shape + extra, dtype=base.newbyteorder("="))
+    return r.PointCloud(header_of(msg), height, width, fields, bool(_f(msg, "is_dense")))
+
+
+def _pixels(msg: Any) -> tuple[str, np.ndarray]:
+    encoding = str(_f(msg, "encoding"))
+    if encoding not in IMAGE_ENCODINGS:
+        raise DecodeError(f"Image encoding {encoding!r} not supported "
+                          f"(expected one of {', '.join(IMAGE_ENCODINGS)})")
+    kind, channels = IMAGE_ENCODINGS[encoding]
+    dt = np.dtype(kind).newbyteorder(">" if int(_f(msg, "is_bigendian")) else "<")
+    height, width, step = int(_f(msg, "height")), int(_f(msg, "width")), int(_f(msg, "step"))
+    data = raw_bytes(_f(msg, "data"))
+    row_bytes = width * channels * dt.itemsize
+    if height * step != len(data) or step < row_bytes:
+        raise DecodeError(
+            f"Image {width}x{height} {encoding} with step {step} needs {height * step} bytes "
+            f"(row {row_bytes}), data has {len(data)}")
+    rows = np.frombuffer(data, dtype=np.uint8).reshape(height, step)[:, :row_bytes]
+    px = np.ascontiguousarray(rows).view(dt).reshape((height, width, channels) if channels > 1
+                                                     else (height, width))
+    return encoding, px.astype(dt.newbyteorder("="))
+
+
+def decode_image(msg: Any) -> r.Image | r.DepthImage:
+    """``sensor_msgs/Image`` -> :class:`DepthImage` (16UC1, 32FC1) or :class:`Image`."""
+    encoding, px = _pixels(msg)
+    if encoding not in DEPTH_ENCODINGS:
+        return r.Image(header_of(msg), encoding, px)
+    if encoding == "16UC1":
+        depth = px.astype(np.float32) / np.float32(1000.0)
+        depth[px == 0] = np.nan
+    else:
+        depth = px.astype(np.float32)
+        depth[~(np.isfinite(depth) & (depth > 0))] = np.nan
+    return r.DepthImage(header_of(msg), encoding, depth)
+
+
+def decode_compressed(rec: r.CompressedImage) -> r.Image:
+    """Decompress a :class:`CompressedImage` with OpenCV.
+
+    Returns:
+        ``bgr8`` (colour, OpenCV channel order), ``mono8`` or ``mono16`` image.
+
+    Raises:
+        DecodeError: the bytes are not an image OpenCV can read.
+    """
+    import cv2  # heavy import kept local
+
+    buf = np.frombuffer(rec.data, dtype=np.uint8)
+    img = cv2.imdecode(buf, cv2.IMREAD_UNCHANGED) if buf.size else None
+    if img is None:
+        raise DecodeError(f"CompressedImage ({rec.format!r}, {len(rec.data)} bytes) "
+                          "cannot be decoded")
+    if img.ndim == 2:
+        encoding = "mono16" if img.dtype == np.uint16 else "mono8"
+    elif img.shape[2] == 4:
+        encoding = "bgra8"
+    else:
+        encoding = "bgr8"
+    return r.Image(rec.header, encoding, img)
+
+
+def depth_to_cloud(depth: r.DepthImage, info: r.CameraInfo) -> r.PointCloud:
+    """Back-project a depth image through the pinhole ``K`` into an organized cloud.
+
+    Args:
+        depth: ``(H, W)`` metres, NaN where no depth.
+        info: camera intrinsics of the same camera (``K`` is 3x3).
+
+    Returns:
+        ``H x W`` cloud in the camera optical frame (x right, y down, z forward),
+        float32 ``x y z``, NaN where the depth is NaN.
+    """
+    h, w = depth.depth_m.shape
+    if (info.height, info.width) != (h, w):
+        raise DecodeError(f"depth image is {w}x{h} but CameraInfo says {info.width}x{info.height}")
+    fx, fy, cx, cy = info.K[0, 0], info.K[1, 1], info.K[0, 2], info.K[1, 2]
+    if not (fx > 0 and fy > 0):
+        raise DecodeError(f"CameraInfo K has non-positive focal lengths fx={fx}, fy={fy}")
+    z = depth.depth_m.astype(np.float64)
+    v, u = np.mgrid[0:h, 0:w]
+    x = (u - cx) * z / fx  # pinhole: u = fx x/z + cx
+    y = (v - cy) * z / fy
+    fields = {k: a.astype(np.float32).reshape(h, w) for k, a in (("x", x), ("y", y), ("z", z))}
+    dense = bool(np.all(np.isfinite(z)))
+    if h == 1:
+        fields = {k: a.reshape(w) for k, a in fields.items()}
+    return r.PointCloud(depth.header, h, w, fields, dense)
+
+
+# --- everything else -------------------------------------------------------------------------
+
+
+def decode_camera_info(msg: Any) -> r.CameraInfo:
+    return r.CameraInfo(
+        header_of(msg), int(_f(msg, "height")), int(_f(msg, "width")),
+        str(_f(msg, "distortion_model")), floats(_f(msg, "d"), what="CameraInfo D"),
+        _mat(_f(msg, "k"), 3, "CameraInfo K"), _mat(_f(msg, "r"), 3, "CameraInfo R"),
+        floats(_f(msg, "p"), 12, what="CameraInfo P").reshape(3, 4))
+
+
+def _pose_parts(p: Any, what: str) -> tuple[np.ndarray, np.ndarray]:
+    return _vec3(_f(p, "position"), f"{what} position"), _quat(_f(p, "orientation"),
+                                                                f"{what} orientation")
+
+
+def decode_odometry(msg: Any) -> r.Odometry:
+    pwc, twc = _f(msg, "pose"), _f(msg, "twist")
+    pos, quat = _pose_parts(_f(pwc, "pose"), "Odometry pose")
+    tw = _f(twc, "twist")
+    return r.Odometry(
+        header_of(msg), str(_f(msg, "child_frame_id")), pos, quat,
+        _mat(_f(pwc, "covariance"), 6, "Odometry pose covariance"),
+        _vec3(_f(tw, "linear"), "Odometry linear velocity"),
+        _vec3(_f(tw, "angular"), "Odometry angular velocity"),
+        _mat(_f(twc, "covariance"), 6, "Odometry twist covariance"))
+
+
+def decode_twist(msg: Any) -> r.Twist:
+    tw = _f(msg, "twist")
+    return r.Twist(header_of(msg), _vec3(_f(tw, "linear"), "Twist linear"),
+                   _vec3(_f(tw, "angular"), "Twist angular"))
+
+
+def decode_imu(msg: Any) -> r.Imu:
+    return r.Imu(
+        header_of(msg), _quat(_f(msg, "orientation"), "Imu orientation"),
+        _mat(_f(msg, "orientation_covariance"), 3, "Imu orientation covariance"),
+        _vec3(_f(msg, "angular_velocity"), "Imu angular velocity"),
+        _mat(_f(msg, "angular_velocity_covariance"), 3, "Imu angular velocity covariance"),
+        _vec3(_f(msg, "linear_acceleration"), "Imu linear acceleration"),
+        _mat(_f(msg, "linear_acceleration_covariance"), 3, "Imu acceleration covariance"))
+
+
+def decode_navsatfix(msg: Any) -> r.NavSatFix:
+    st = _f(msg, "status")
+    status, cov_type = int(_f(st, "status")), int(_f(msg, "position_covariance_type"))
+    lat_lon = floats([_f(msg, "latitude"), _f(msg, "longitude")], what="NavSatFix lat/lon",
+                     finite=status >= 0)  # no fix (-1) may carry NaN
+    alt = float(_f(msg, "altitude"))
+    if np.isinf(alt):
+        raise DecodeError("NavSatFix altitude is infinite")
+    cov = _mat(_f(msg, "position_covariance"), 3, "NavSatFix covariance", finite=cov_type != 0)
+    return r.NavSatFix(header_of(msg), status, int(_f(st, "service")), float(lat_lon[0]),
+                       float(lat_lon[1]), alt, cov, cov_type)
+
+
+def decode_laserscan(msg: Any) -> r.LaserScan:
+    scalars = ("angle_min", "angle_max", "angle_increment", "time_increment", "scan_time",
+               "range_min", "range_max")
+    vals = floats([_f(msg, k) for k in scalars], what="LaserScan angles/limits")
+    ranges = np.array(_f(msg, "ranges"), dtype=np.float32).reshape(-1)
+    intens = np.array(_f(msg, "intensities"), dtype=np.float32).reshape(-1)
+    if intens.size not in (0, ranges.size):
+        raise DecodeError(f"LaserScan has {ranges.size} ranges but {intens.size} intensities")
+    return r.LaserScan(header_of(msg), *(float(v) for v in vals), ranges, intens)
+
+
+def decode_jointstate(msg: Any) -> r.JointState:
+    names = tuple(str(n) for n in _f(msg, "name"))
+    arrays = [floats(_f(msg, k), what=f"JointState {k}") for k in ("position", "velocity",
+                                                                   "effort")]
+    for k, a in zip(("position", "velocity", "effort"), arrays):
+        if a.size not in (0, len(names)):
+            raise DecodeError(f"JointState has {len(names)} names but {a.size} {k} values")
+    return r.JointState(header_of(msg), names, *arrays)
+
+
+def decode_pose(msg: Any) -> r.Pose:
+    return r.Pose(header_of(msg), *_pose_parts(_f(msg, "pose"), "PoseStamped"))
+
+
+def decode_pose_cov(msg: Any) -> r.PoseWithCovariance:
+    pwc = _f(msg, "pose")
+    pos, quat = _pose_parts(_f(pwc, "pose"), "PoseWithCovariance")
+    return r.PoseWithCovariance(header_of(msg), pos, quat,
+                                _mat(_f(pwc, "covariance"), 6, "PoseWithCovariance covariance"))
+
+
+def decode_transform(msg: Any) -> r.Transform:
+    tf = _f(msg, "transform")
+    return r.Transform(header_of(msg), str(_f(msg, "child_frame_id")),
+                       _vec3(_f(tf, "translation"), "Transform translation"),
+                       _quat(_f(tf, "rotation"), "Transform rotation"))
+
+
+def decode_tf(msg: Any) -> r.TFMessage:
+    return r.TFMessage(tuple(decode_transform(t) for t in _f(msg, "transforms")))
+
+
+def decode_path(msg: Any) -> r.Path:
+    return r.Path(header_of(msg), tuple(decode_pose(p) for p in _f(msg, "poses")))
+
+
+def decode_compressed_msg(msg: Any) -> r.CompressedImage:
+    return r.CompressedImage(header_of(msg), str(_f(msg, "format")),
+                             bytes(raw_bytes(_f(msg, "data"))))
+
+
+DECODERS: dict[str, Callable[[Any], object]] = {
+    "sensor_msgs/msg/PointCloud2": decode_pointcloud,
+    "sensor_msgs/msg/Image": decode_image,
+    "sensor_msgs/msg/CompressedImage": decode_compressed_msg,
+    "sensor_msgs/msg/CameraInfo": decode_camera_info,
+    "nav_msgs/msg/Odometry": decode_odometry,
+    "geometry_msgs/msg/TwistStamped": decode_twist,
+    "sensor_msgs/msg/Imu": decode_imu,
+    "sensor_msgs/msg/NavSatFix": decode_navsatfix,
+    "sensor_msgs/msg/LaserScan": decode_laserscan,
+    "sensor_msgs/msg/JointState": decode_jointstate,
+    "geometry_msgs/msg/PoseStamped": decode_pose,
+    "geometry_msgs/msg/PoseWithCovarianceStamped": decode_pose_cov,
+    "geometry_msgs/msg/TransformStamped": decode_transform,
+    "tf2_msgs/msg/TFMessage": decode_tf,
+    "nav_msgs/msg/Path": decode_path,
+}
+
+
+def decode(msgtype: str, msg: Any) -> object:
+    """Decode a backend message object of ``msgtype`` into its record.
+
+    Raises:
+        DecodeError: unknown type, inconsistent sizes, or invalid (NaN/inf) values.
+    """
+    fn = DECODERS.get(normalize_msgtype(msgtype))
+    if fn is None:
+        raise DecodeError(f"message type {msgtype} is not supported")
+    try:
+        return fn(msg)
+    except DecodeError:
+        raise
+    except (AttributeError, TypeError, ValueError) as err:  # malformed object from a backend
+        raise DecodeError(f"{msgtype} cannot be decoded: {err}") from err

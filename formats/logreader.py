@@ -1,0 +1,527 @@
+"""Open any supported log and stream its messages in time order as typed records.
+
+Containers: ROS 1 ``.bag`` and ROS 2 bag folders (sqlite3 or MCAP storage) via
+``rosbags.highlevel.AnyReader``; plain ``.mcap`` files via ``mcap.reader`` with
+the ``mcap_ros1`` / ``mcap_ros2`` decoder factories. The format is detected by
+content (magic bytes, ``metadata.yaml``), not by suffix.
+
+Example::
+
+    with open_log(path) as log:
+        roles = log.resolve_roles(["depth_points", "odom"], optional=["ground_truth"])
+        for m in log.messages(roles):
+            ...                       # m.role, m.topic, m.index, m.t_ns, m.record
+        counts = {t: s.as_dict() for t, s in log.stats.items()}
+"""
+
+from __future__ import annotations
+
+import heapq
+import itertools
+import logging
+import os
+import sqlite3
+import struct
+from collections.abc import Callable, Iterable, Iterator, Mapping
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from types import TracebackType
+from typing import Any, Literal
+
+import yaml
+from mcap.data_stream import ReadDataStream
+from mcap.exceptions import McapError
+from mcap.reader import make_reader
+from mcap.records import MessageIndex
+from mcap_ros1.decoder import DecoderFactory as Ros1DecoderFactory
+from mcap_ros2.decoder import DecoderFactory as Ros2DecoderFactory
+from rosbags.highlevel import AnyReader, AnyReaderError
+from rosbags.rosbag1 import ReaderError as Bag1ReaderError
+from rosbags.rosbag2 import ReaderError as Bag2ReaderError
+from rosbags.serde import SerdeError
+
+from formats.decode import DECODERS, DecodeError, decode, normalize_msgtype
+from formats.errors import LogFormatError, UsageError
+
+log = logging.getLogger(__name__)
+
+LogFormat = Literal["mcap", "ros1", "ros2"]
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+ROS1_MAGIC = b"#ROSBAG V2.0\n"
+SQLITE_MAGIC = b"SQLite format 3\x00"
+
+# what a corrupt or truncated container raises while being read (libraries differ)
+CONTAINER_ERRORS: tuple[type[BaseException], ...] = (
+    McapError, Bag1ReaderError, Bag2ReaderError, AnyReaderError, sqlite3.Error, EOFError,
+    OSError, struct.error, ValueError, RuntimeError, KeyError, IndexError,
+)
+# what deserialising one message's bytes raises
+PAYLOAD_ERRORS: tuple[type[BaseException], ...] = (
+    SerdeError, AnyReaderError, McapError, struct.error, ValueError, IndexError, KeyError,
+    TypeError, AttributeError,
+)
+
+
+@dataclass(frozen=True, slots=True)
+class TopicInfo:
+    """One topic of a log, from its indexes (no payload decoding).
+
+    ``msgtype`` is ROS 2 style (``sensor_msgs/msg/PointCloud2``); log times in ns
+    (``None`` for a topic without messages).
+    """
+
+    name: str
+    msgtype: str
+    count: int
+    first_log_ns: int | None
+    last_log_ns: int | None
+
+
+@dataclass(slots=True)
+class TopicStats:
+    """Per-topic accounting of one pass of :meth:`Log.messages`.
+
+    ``read``: messages taken from the container; ``used``: delivered and not
+    rejected; ``duplicates`` / ``out_of_order``: dropped for a stamp equal to /
+    older than the last delivered one on the topic; ``bad``: undecodable, invalid
+    or rejected by the consumer; ``zero_stamp``: header stamp 0, log time used.
+    """
+
+    read: int = 0
+    used: int = 0
+    duplicates: int = 0
+    out_of_order: int = 0
+    bad: int = 0
+    zero_stamp: int = 0
+
+    def as_dict(self) -> dict[str, int]:
+        return asdict(self)
+
+
+@dataclass(frozen=True, slots=True)
+class Message:
+    """A decoded message: ``t_ns`` per the time source, ``log_ns`` the container's time."""
+
+    role: str
+    topic: str
+    index: int
+    t_ns: int
+    log_ns: int
+    record: Any
+
+
+RawItem = tuple[str, int, Callable[[], Any]]  # topic, log_ns, deserialise()
+
+
+def detect_format(path: Path) -> LogFormat:
+    """Container kind by content. Raises UsageError for missing paths and unknown formats."""
+    if not path.exists():
+        raise UsageError(f"{path}: no such file or directory")
+    if path.is_dir():
+        if (path / "metadata.yaml").is_file():
+            return "ros2"
+        raise UsageError(f"{path}: a folder without metadata.yaml is not a ROS 2 bag")
+    with path.open("rb") as f:
+        head = f.read(16)
+    if head.startswith(MCAP_MAGIC):
+        return "mcap"
+    if head.startswith(ROS1_MAGIC):
+        return "ros1"
+    if head.startswith(SQLITE_MAGIC):
+        raise UsageError(f"{path}: a ROS 2 sqlite3 storage file; open its bag folder instead")
+    raise UsageError(f"{path}: unknown log format (expected MCAP, ROS 1 bag or ROS 2 bag folder)")
+
+
+# --- backends --------------------------------------------------------------------------------
+
+
+class _McapBackend:
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self._file = path.open("rb")
+        try:
+            self._reader = make_reader(self._file)
+            self._summary = self._reader.get_summary()
+        except CONTAINER_ERRORS as err:
+            self._file.close()
+            raise LogFormatError(path, f"unreadable MCAP: {_describe(err)}") from err
+        self._factories = [Ros2DecoderFactory(), Ros1DecoderFactory()]
+        self._decoders: dict[int, Callable[[bytes], Any]] = {}
+
+    def close(self) -> None:
+        self._file.close()
+
+    def topics(self) -> list[TopicInfo]:
+        s = self._summary
+        if s is None:  # unindexed: scan records (payloads are not deserialised)
+            return self._scan_topics()
+        ranges = _mcap_channel_ranges(self._file, s)
+        stats = s.statistics.channel_message_counts if s.statistics else {}
+        out = []
+        for cid, ch in sorted(s.channels.items()):
+            schema = s.schemas.get(ch.schema_id)
+            first, last = ranges.get(cid, (None, None))
+            out.append(TopicInfo(ch.topic, normalize_msgtype(schema.name if schema else ""),
+                                 int(stats.get(cid, 0)), first, last))
+        return sorted(out, key=lambda t: t.name)
+
+    def _scan_topics(self) -> list[TopicInfo]:
+        acc: dict[str, list[Any]] = {}
+        for schema, channel, message in self._reader.iter_messages(log_time_order=False):
+            t = int(message.log_time)
+            a = acc.setdefault(channel.topic, [schema.name if schema else "", 0, t, t])
+            a[1] += 1
+            a[2], a[3] = min(a[2], t), max(a[3], t)
+        return [TopicInfo(k, normalize_msgtype(v[0]), v[1], v[2], v[3])
+                for k, v in sorted(acc.items())]
+
+    def _decoder(self, schema: Any, channel: Any) -> Callable[[bytes], Any]:
+        fn = self._decoders.get(channel.id)
+        if fn is None:
+            for factory in self._factories:
+                fn = factory.decoder_for(channel.message_encoding, schema)
+                if fn is not None:
+                    break
+            if fn is None:
+                raise DecodeError(f"no decoder for encoding {channel.message_encoding!r}")
+            self._decoders[channel.id] = fn
+        return fn
+
+    def iter_raw(self, topics: set[str] | None) -> Iterator[RawItem]:
+        it = self._reader.iter_messages(topics=sorted(topics) if topics else None,
+                                        log_time_order=True)
+        for schema, channel, message in it:
+            data = message.data
+            yield channel.topic, int(message.log_time), (
+                lambda s=schema, c=channel, d=data: self._decoder(s, c)(d))
+
+
+class _RosbagsBackend:
+    def __init__(self, path: Path, fmt: LogFormat) -> None:
+        self.path = path
+        self.fmt = fmt
+        if fmt == "ros1" and path.suffix != ".bag":
+            raise UsageError(f"{path}: a ROS 1 bag must have the suffix .bag to be read")
+        try:
+            self._reader = AnyReader([path])
+            self._reader.open()
+        except CONTAINER_ERRORS as err:
+            raise LogFormatError(path, f"unreadable {_kind(fmt)}: {_describe(err)}") from err
+
+    def close(self) -> None:
+        self._reader.close()
+
+    def topics(self) -> list[TopicInfo]:
+        ranges = self._ranges()
+        out = []
+        for name, info in sorted(self._reader.topics.items()):
+            first, last = ranges.get(name, (None, None))
+            out.append(TopicInfo(name, normalize_msgtype(info.msgtype or ""), int(info.msgcount),
+                                 first, last))
+        return out
+
+    def _ranges(self) -> dict[str, tuple[int | None, int | None]]:
+        ranges: dict[str, tuple[int | None, int | None]] = {}
+        for conn in self._reader.connections:
+            owner = conn.owner
+            times: list[int] = []
+            if self.fmt == "ros1":
+                idx = owner.indexes.get(conn.id, [])  # type: ignore[union-attr]
+                times = [idx[0].time, idx[-1].time] if idx else []
+            ranges[conn.topic] = _merge_range(ranges.get(conn.topic), times)
+        if self.fmt == "ros2":
+            ranges.update(_ros2_ranges(self.path))
+        return ranges
+
+    def iter_raw(self, topics: set[str] | None) -> Iterator[RawItem]:
+        conns = [c for c in self._reader.connections if topics is None or c.topic in topics]
+        if not conns:
+            return
+        for conn, t_ns, raw in self._reader.messages(connections=conns):
+            yield conn.topic, int(t_ns), (
+                lambda c=conn, d=raw: self._reader.deserialize(d, c.msgtype))
+
+
+def _kind(fmt: str) -> str:
+    return {"ros1": "ROS 1 bag", "ros2": "ROS 2 bag", "mcap": "MCAP"}[fmt]
+
+
+def _describe(err: BaseException) -> str:
+    text = str(err).strip().splitlines()[0] if str(err).strip() else ""
+    return f"{type(err).__name__}: {text}" if text else type(err).__name__
+
+
+def _merge_range(old: tuple[int | None, int | None] | None,
+                 times: list[int]) -> tuple[int | None, int | None]:
+    vals = [t for t in ([*old] if old else []) + times if t is not None]
+    return (min(vals), max(vals)) if vals else (None, None)
+
+
+def _mcap_channel_ranges(f: Any, summary: Any) -> dict[int, tuple[int | None, int | None]]:
+    """Exact first/last log time per channel from the chunks' message indexes."""
+    ranges: dict[int, tuple[int | None, int | None]] = {}
+    for ci in summary.chunk_indexes:
+        for cid, offset in ci.message_index_offsets.items():
+            f.seek(offset + 9)  # opcode (1) + record length (8)
+            idx = MessageIndex.read(ReadDataStream(f))
+            times = [t for t, _ in idx.records]
+            if times:
+                ranges[cid] = _merge_range(ranges.get(cid), [min(times), max(times)])
+    return ranges
+
+
+def _ros2_ranges(path: Path) -> dict[str, tuple[int | None, int | None]]:
+    meta = yaml.safe_load((path / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    ranges: dict[str, tuple[int | None, int | None]] = {}
+    for rel in meta.get("relative_file_paths", []):
+        storage = path / rel
+        if storage.suffix == ".db3":
+            con = sqlite3.connect(f"file:{storage}?mode=ro", uri=True)
+            try:
+                rows = con.execute("SELECT topics.name, MIN(timestamp), MAX(timestamp) FROM "
+                                   "messages JOIN topics ON topics.id = messages.topic_id "
+                                   "GROUP BY topics.name").fetchall()
+            finally:
+                con.close()
+            for name, lo, hi in rows:
+                ranges[name] = _merge_range(ranges.get(name), [lo, hi])
+        elif storage.suffix == ".mcap":
+            with storage.open("rb") as f:
+                summary = make_reader(f).get_summary()
+                if summary is None:
+                    continue
+                names = {cid: ch.topic for cid, ch in summary.channels.items()}
+                for cid, rng in _mcap_channel_ranges(f, summary).items():
+                    ranges[names[cid]] = _merge_range(ranges.get(names[cid]), list(rng))
+    return ranges
+
+
+# --- the log ---------------------------------------------------------------------------------
+
+
+class Log:
+    """An open log; create with :func:`open_log`."""
+
+    def __init__(self, path: Path, *, topic_overrides: Mapping[str, str] | None,
+                 time_source: str, skip_bad: bool, reorder_window_s: float) -> None:
+        if time_source not in ("header", "log"):
+            raise UsageError(f"time source must be 'header' or 'log', got {time_source!r}")
+        if reorder_window_s < 0:
+            raise UsageError(f"reorder window must be >= 0 s, got {reorder_window_s}")
+        self.path = path
+        self.format: LogFormat = detect_format(path)
+        self.topic_overrides = dict(topic_overrides or {})
+        self.time_source = time_source
+        self.skip_bad = skip_bad
+        self.reorder_window_ns = int(round(reorder_window_s * 1e9))
+        self.stats: dict[str, TopicStats] = {}
+        self.read_error: str | None = None  # set when skip_bad stopped at an unreadable region
+        self._backend: _McapBackend | _RosbagsBackend = (
+            _McapBackend(path) if self.format == "mcap" else _RosbagsBackend(path, self.format))
+        self._topics: list[TopicInfo] | None = None
+        self._rejected: set[tuple[str, int]] = set()
+        self._peeked: dict[str, Any] = {}
+
+    def close(self) -> None:
+        self._backend.close()
+
+    @property
+    def topics(self) -> list[TopicInfo]:
+        if self._topics is None:
+            try:
+                self._topics = self._backend.topics()
+            except CONTAINER_ERRORS as err:
+                raise LogFormatError(self.path, f"unreadable index: {_describe(err)}") from err
+        return self._topics
+
+    def peek(self, topic: str) -> Any | None:
+        """First message of ``topic`` decoded as a record (``None`` if empty/undecodable)."""
+        if topic not in self._peeked:
+            self._peeked[topic] = self._peek(topic)
+        return self._peeked[topic]
+
+    def _peek(self, topic: str) -> Any | None:
+        msgtype = self._msgtype(topic)
+        try:
+            for _, _, deser in self._backend.iter_raw({topic}):
+                return decode(msgtype, deser())
+        except (DecodeError, *PAYLOAD_ERRORS, *CONTAINER_ERRORS):
+            return None
+        return None
+
+    def resolve_roles(self, required: Iterable[str],
+                      optional: Iterable[str] = ()) -> dict[str, str]:
+        """Assign a topic to each role; see :mod:`formats.roles` for the rules.
+
+        Raises:
+            TopicError: a required role has no candidate or several; an override
+                names a topic that is not in the log.
+        """
+        from formats.roles import resolve_roles
+
+        return resolve_roles(self, list(required), list(optional), self.topic_overrides)
+
+    def _msgtype(self, topic: str) -> str:
+        for t in self.topics:
+            if t.name == topic:
+                return t.msgtype
+        raise LogFormatError(self.path, "topic not in log", topic=topic)
+
+    def reject(self, m: Message, reason: str) -> None:
+        """The consumer could not use ``m``: count it as bad (not used)."""
+        key = (m.topic, m.index)
+        if key in self._rejected:
+            return
+        self._rejected.add(key)
+        st = self.stats.setdefault(m.topic, TopicStats())
+        st.used -= 1
+        st.bad += 1
+        log.debug("%s: topic %s message #%d rejected: %s", self.path, m.topic, m.index, reason)
+
+    def messages(self, roles: Mapping[str, str]) -> Iterator[Message]:
+        """Decoded messages of the role topics, merged in ``t_ns`` order.
+
+        A bounded reorder buffer (``reorder_window_s`` of log time) sorts small
+        disorder; beyond it, duplicates and out-of-order stamps are dropped and
+        counted. Memory is bounded by the message rate times the window.
+
+        Raises:
+            LogFormatError: unsupported message type on a requested topic; an
+                undecodable / invalid message or unreadable container region
+                (unless ``skip_bad``).
+        """
+        topic_roles: dict[str, str] = {}
+        for role, topic in roles.items():
+            topic_roles.setdefault(topic, role)
+        msgtypes = {t: self._msgtype(t) for t in topic_roles}
+        for topic, mt in msgtypes.items():
+            if mt not in DECODERS:
+                raise LogFormatError(self.path, f"message type {mt or '(none)'} is not supported",
+                                     topic=topic)
+            self.stats.setdefault(topic, TopicStats())
+        return self._merged(topic_roles, msgtypes)
+
+    def _decoded(self, topic_roles: dict[str, str],
+                 msgtypes: dict[str, str]) -> Iterator[tuple[Message, int]]:
+        index: dict[str, int] = dict.fromkeys(topic_roles, 0)
+        raw = self._backend.iter_raw(set(topic_roles))
+        while True:
+            try:
+                item = next(raw)
+            except StopIteration:
+                return
+            except CONTAINER_ERRORS as err:
+                reason = f"unreadable {_kind(self.format)} region: {_describe(err)}"
+                if not self.skip_bad:
+                    raise LogFormatError(self.path, reason) from err
+                self.read_error = reason
+                log.warning("%s: %s; stopped reading there (--skip-bad)", self.path, reason)
+                return
+            topic, log_ns, deser = item
+            i = index[topic]
+            index[topic] = i + 1
+            st = self.stats[topic]
+            st.read += 1
+            try:
+                record = decode(msgtypes[topic], deser())
+            except (DecodeError, *PAYLOAD_ERRORS) as err:
+                reason = str(err) if isinstance(err, DecodeError) else _describe(err)
+                if not self.skip_bad:
+                    raise LogFormatError(self.path, reason, topic=topic, index=i) from err
+                st.bad += 1
+                log.warning("%s: topic %s message #%d skipped: %s", self.path, topic, i, reason)
+                continue
+            yield Message(topic_roles[topic], topic, i, self._t_ns(record, log_ns, topic),
+                          log_ns, record), log_ns
+
+    def _t_ns(self, record: Any, log_ns: int, topic: str) -> int:
+        if self.time_source == "log":
+            return log_ns
+        stamp = _record_stamp(record)
+        if stamp is None:
+            return log_ns
+        if stamp == 0:
+            st = self.stats[topic]
+            if st.zero_stamp == 0:
+                log.warning("%s: topic %s has zero header stamps; using log time", self.path,
+                            topic)
+            st.zero_stamp += 1
+            return log_ns
+        return stamp
+
+    def _merged(self, topic_roles: dict[str, str],
+                msgtypes: dict[str, str]) -> Iterator[Message]:
+        heap: list[tuple[int, int, int, Message]] = []  # (t_ns, seq, log_ns, message)
+        seq = itertools.count()
+        last_t: dict[str, int] = {}
+        warned: set[tuple[str, str]] = set()
+        for m, log_ns in self._decoded(topic_roles, msgtypes):
+            heapq.heappush(heap, (m.t_ns, next(seq), log_ns, m))
+            while heap and heap[0][2] <= log_ns - self.reorder_window_ns:
+                out = self._release(heapq.heappop(heap)[3], last_t, warned)
+                if out is not None:
+                    yield out
+        while heap:
+            out = self._release(heapq.heappop(heap)[3], last_t, warned)
+            if out is not None:
+                yield out
+
+    def _release(self, m: Message, last_t: dict[str, int],
+                 warned: set[tuple[str, str]]) -> Message | None:
+        st = self.stats[m.topic]
+        prev = last_t.get(m.topic)
+        if prev is not None and m.t_ns <= prev:
+            kind = "duplicate" if m.t_ns == prev else "out-of-order"
+            if kind == "duplicate":
+                st.duplicates += 1
+            else:
+                st.out_of_order += 1
+            if (m.topic, kind) not in warned:
+                warned.add((m.topic, kind))
+                log.warning("%s: topic %s message #%d: %s stamp %d ns dropped (later ones "
+                            "counted, not logged)", self.path, m.topic, m.index, kind, m.t_ns)
+            return None
+        last_t[m.topic] = m.t_ns
+        st.used += 1
+        return m
+
+    def __enter__(self) -> Log:
+        return self
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        self.close()
+
+
+def _record_stamp(record: Any) -> int | None:
+    header = getattr(record, "header", None)
+    if header is not None:
+        return int(header.stamp_ns)
+    transforms = getattr(record, "transforms", None)
+    if transforms:
+        return int(transforms[0].header.stamp_ns)
+    return None
+
+
+def open_log(path: str | os.PathLike[str], *, topic_overrides: Mapping[str, str] | None = None,
+             time_source: str = "header", skip_bad: bool = False,
+             reorder_window_s: float = 1.0) -> Log:
+    """Open a ROS 1 bag, ROS 2 bag folder or MCAP file.
+
+    Args:
+        path: the log (a ``.bag`` / ``.mcap`` file or a ROS 2 bag folder).
+        topic_overrides: role -> topic, from ``--topic ROLE=/name``.
+        time_source: ``"header"`` (stamps; zero stamps fall back to log time) or ``"log"``.
+        skip_bad: skip (and count) undecodable / invalid messages instead of raising;
+            stop at an unreadable container region and record it in ``read_error``.
+        reorder_window_s: log-time span of the reorder buffer.
+
+    Raises:
+        UsageError: missing path, unknown format, bad option value.
+        LogFormatError: the container cannot be opened (truncated, corrupt).
+    """
+    return Log(Path(path), topic_overrides=topic_overrides, time_source=time_source,
+               skip_bad=skip_bad, reorder_window_s=reorder_window_s)
+
+
+__all__ = ["Log", "Message", "TopicInfo", "TopicStats", "detect_format", "open_log"]

@@ -1,0 +1,203 @@
+"""Topic roles: which topic of a log feeds which input of scanloc.
+
+A role accepts some message types; when several topics qualify, one tie-break
+rule picks a single preferred topic, otherwise the role is ambiguous and the
+error lists the candidates (``--topic ROLE=/name`` settles it).
+
+=============== ======================================== ==================================
+role            accepts                                  tie-break among several candidates
+=============== ======================================== ==================================
+depth_points    PointCloud2                              name contains ``depth``
+depth_image     Image with encoding 16UC1 / 32FC1 (peek) name contains ``depth``
+camera_info     CameraInfo                               same namespace as depth_image,
+                                                         then name contains ``depth``
+image           Image (colour/mono encoding, peek),      name contains ``color`` / ``rgb``
+                CompressedImage
+odom            Odometry not named like ground truth     name contains ``odom``
+twist           TwistStamped                             name contains ``vel`` / ``twist``
+imu             Imu                                      name contains ``imu``
+gps             NavSatFix                                name contains ``gps`` / ``fix``
+scan            LaserScan                                name contains ``scan``
+wheel_encoders  JointState whose topic or joint names    name contains ``wheel``
+                mention ``wheel`` (peek)
+head_joints     JointState that is not wheel_encoders    name contains ``head`` / ``sensor``
+ground_truth    PoseStamped, TransformStamped; Odometry  named like ground truth
+                / Path only if named like ground truth
+tf              TFMessage not named ``*tf_static``       name is ``/tf``
+tf_static       TFMessage named ``*tf_static``           name is ``/tf_static``
+=============== ======================================== ==================================
+
+"Named like ground truth": a path component or word ``mocap``, ``ground_truth``,
+``groundtruth``, ``gt``, ``vicon``, ``optitrack``.
+"""
+
+from __future__ import annotations
+
+import re
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+from formats import records as r
+from formats.encode import DEPTH_ENCODINGS
+from formats.errors import TopicError
+
+PC2 = "sensor_msgs/msg/PointCloud2"
+IMAGE = "sensor_msgs/msg/Image"
+COMPRESSED = "sensor_msgs/msg/CompressedImage"
+INFO = "sensor_msgs/msg/CameraInfo"
+ODOM = "nav_msgs/msg/Odometry"
+JOINTS = "sensor_msgs/msg/JointState"
+TF = "tf2_msgs/msg/TFMessage"
+
+_GT = re.compile(r"(^|[/_\-])(mocap|ground_?truth|gt|vicon|optitrack)($|[/_\-])")
+
+
+class _Log(Protocol):
+    path: Any
+
+    @property
+    def topics(self) -> Sequence[Any]: ...
+
+    def peek(self, topic: str) -> Any | None: ...
+
+
+def gt_named(topic: str) -> bool:
+    return bool(_GT.search(topic.lower()))
+
+
+def _has(*words: str) -> Callable[[str], bool]:
+    return lambda topic: any(w in topic.lower() for w in words)
+
+
+@dataclass(frozen=True)
+class Role:
+    """How a role picks its topic."""
+
+    name: str
+    msgtypes: tuple[str, ...]
+    prefer: Callable[[str], bool]
+    accept: Callable[[_Log, str, str], bool] = lambda log, topic, msgtype: True
+
+
+def _is_depth(log: _Log, topic: str, msgtype: str) -> bool:
+    rec = log.peek(topic)
+    if isinstance(rec, r.DepthImage):
+        return True
+    return rec is None and "depth" in topic.lower()
+
+
+def _is_wheel(log: _Log, topic: str, msgtype: str) -> bool:
+    if "wheel" in topic.lower():
+        return True
+    rec = log.peek(topic)
+    return isinstance(rec, r.JointState) and any("wheel" in n.lower() for n in rec.name)
+
+
+ROLES: dict[str, Role] = {role.name: role for role in (
+    Role("depth_points", (PC2,), _has("depth")),
+    Role("depth_image", (IMAGE,), _has("depth"), _is_depth),
+    Role("camera_info", (INFO,), _has("depth")),
+    Role("image", (IMAGE, COMPRESSED), _has("color", "rgb"),
+         lambda log, t, mt: mt == COMPRESSED or not _is_depth(log, t, mt)),
+    Role("odom", (ODOM,), _has("odom"), lambda log, t, mt: not gt_named(t)),
+    Role("twist", ("geometry_msgs/msg/TwistStamped",), _has("vel", "twist")),
+    Role("imu", ("sensor_msgs/msg/Imu",), _has("imu")),
+    Role("gps", ("sensor_msgs/msg/NavSatFix",), _has("gps", "fix")),
+    Role("scan", ("sensor_msgs/msg/LaserScan",), _has("scan")),
+    Role("wheel_encoders", (JOINTS,), _has("wheel"), _is_wheel),
+    Role("head_joints", (JOINTS,), _has("head", "sensor"),
+         lambda log, t, mt: not _is_wheel(log, t, mt)),
+    Role("ground_truth", ("geometry_msgs/msg/PoseStamped", "geometry_msgs/msg/TransformStamped",
+                          ODOM, "nav_msgs/msg/Path"), gt_named,
+         lambda log, t, mt: mt not in (ODOM, "nav_msgs/msg/Path") or gt_named(t)),
+    Role("tf", (TF,), lambda t: t == "/tf", lambda log, t, mt: not t.endswith("tf_static")),
+    Role("tf_static", (TF,), lambda t: t == "/tf_static",
+         lambda log, t, mt: t.endswith("tf_static")),
+)}
+
+
+@dataclass(frozen=True)
+class Assignment:
+    """Outcome for one role: ``topic`` (or ``None``), all candidates, and a note."""
+
+    role: str
+    topic: str | None
+    candidates: tuple[str, ...]
+    note: str = ""
+
+
+def _namespace(topic: str) -> str:
+    return topic.rsplit("/", 1)[0]
+
+
+def assign(log: _Log, role_name: str, overrides: Mapping[str, str],
+           chosen: Mapping[str, str] | None = None) -> Assignment:
+    """Find the topic of one role without raising (``info`` shows the notes).
+
+    ``chosen`` holds roles already assigned (``camera_info`` follows ``depth_image``).
+    """
+    role = ROLES.get(role_name)
+    if role is None:
+        return Assignment(role_name, None, (), f"unknown role (known: {', '.join(ROLES)})")
+    types = {t.name: t.msgtype for t in log.topics}
+    if role_name in overrides:
+        topic = overrides[role_name]
+        if topic not in types:
+            return Assignment(role_name, None, (topic,), f"--topic {role_name}={topic}: "
+                              f"no such topic (log has {', '.join(sorted(types)) or 'none'})")
+        if types[topic] not in role.msgtypes:
+            return Assignment(role_name, None, (topic,), f"--topic {role_name}={topic}: type "
+                              f"{types[topic]}, expected {' or '.join(role.msgtypes)}")
+        return Assignment(role_name, topic, (topic,), "set by --topic")
+    cands = tuple(t for t, mt in sorted(types.items())
+                  if mt in role.msgtypes and role.accept(log, t, mt))
+    if len(cands) <= 1:
+        return Assignment(role_name, cands[0] if cands else None, cands,
+                          "" if cands else f"no topic of type {' or '.join(role.msgtypes)}")
+    preferred = [t for t in cands if role.prefer(t)]
+    if role_name == "camera_info" and chosen and chosen.get("depth_image"):
+        same_ns = [t for t in cands if _namespace(t) == _namespace(chosen["depth_image"])]
+        preferred = same_ns if len(same_ns) == 1 else preferred
+    if len(preferred) == 1:
+        return Assignment(role_name, preferred[0], cands,
+                          f"picked among {len(cands)} candidates by name")
+    return Assignment(role_name, None, cands,
+                      f"ambiguous: {', '.join(cands)}; choose with --topic {role_name}=/name")
+
+
+def assign_all(log: _Log, overrides: Mapping[str, str],
+               roles: Sequence[str] = tuple(ROLES)) -> dict[str, Assignment]:
+    """Assignments for ``roles`` (``depth_image`` first so ``camera_info`` can follow it)."""
+    order = sorted(roles, key=lambda k: k != "depth_image")
+    chosen: dict[str, str] = {}
+    out: dict[str, Assignment] = {}
+    for name in order:
+        a = assign(log, name, overrides, chosen)
+        if a.topic is not None:
+            chosen[name] = a.topic
+        out[name] = a
+    return {name: out[name] for name in roles}
+
+
+def resolve_roles(log: _Log, required: Sequence[str], optional: Sequence[str],
+                  overrides: Mapping[str, str]) -> dict[str, str]:
+    """Role -> topic for the required roles and the optional roles that are present.
+
+    Raises:
+        TopicError: a required role is missing, any requested role is ambiguous,
+            or an override names an unknown role or topic or a topic of the wrong type.
+    """
+    unknown = [k for k in (*overrides, *required, *optional) if k not in ROLES]
+    if unknown:
+        raise TopicError(f"{log.path}: unknown role {unknown[0]!r} "
+                         f"(known: {', '.join(ROLES)})")
+    wanted = list(dict.fromkeys([*required, *optional, *overrides]))
+    result = assign_all(log, overrides, wanted)
+    out: dict[str, str] = {}
+    for name, a in result.items():
+        if a.topic is not None:
+            out[name] = a.topic
+        elif name in overrides or len(a.candidates) > 1 or name in required:
+            raise TopicError(f"{log.path}: role {name}: {a.note}")
+    return out
