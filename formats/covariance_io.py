@@ -39,9 +39,10 @@ FORMAT = "scanloc.covariance"
 VERSION = 1
 UNITS = {"roll": "rad", "pitch": "rad", "yaw": "rad", "rx": "rad", "ry": "rad", "rz": "rad",
          "x": "m", "y": "m", "z": "m"}
+# The decoupled conventions every scanloc filter and `scanloc eval` use (xi = (phi, rho)).
 PERTURBATION = {
-    "body": "right: T_frame_body = T_hat * exp(xi), xi expressed in the body frame",
-    "world": "left: T_frame_body = exp(xi) * T_hat, xi expressed in the pose frame (frame_id)",
+    "body": "right, body frame: R = R_hat * exp(phi), p = p_hat + R_hat * rho",
+    "world": "left, pose frame (frame_id): R = exp(phi) * R_hat, p = p_hat + rho",
 }
 _ZIP_DATE = (1980, 1, 1, 0, 0, 0)  # fixed member date: no wall clock in result files
 _CSV_MAGIC = "# scanloc covariance"

@@ -34,7 +34,7 @@ def test_round_trip_bit_exact(tmp_path: Path, name: str) -> None:
     assert cov.tobytes() == np.ascontiguousarray(traj.cov).tobytes()
     assert meta["state_order"] == ["roll", "pitch", "yaw", "x", "y", "z"]
     assert meta["frame"] == "body"
-    assert meta["perturbation"].startswith("right: T_frame_body = T_hat * exp(xi)")
+    assert meta["perturbation"] == "right, body frame: R = R_hat * exp(phi), p = p_hat + R_hat * rho"
     assert meta["units"]["yaw"] == "rad" and meta["units"]["x"] == "m"
     assert meta["count"] == len(traj)
     assert meta["extra"] == {"estimate": "iekf"}

@@ -1,0 +1,148 @@
+"""The result MCAP: estimated trajectories as ROS 2 messages, for Foxglove and ros2 bag tools.
+
+Per estimate ``<name>`` (e.g. ``iekf``):
+
+- ``/scanloc/<name>/pose``: ``geometry_msgs/msg/PoseWithCovarianceStamped``, one per
+  pose, log time = publish time = header stamp = the pose's ``t_ns``;
+- ``/scanloc/<name>/path``: ``nav_msgs/msg/Path``, the whole trajectory once, at the
+  last pose's stamp (after that pose).
+
+Messages of all estimates are written in log-time order (ties: pose before path,
+then estimate name order). The covariance is converted to the ROS convention:
+row-major 6x6 in the order x y z rx ry rz, position and rotation perturbations
+both in the header frame (``p = p_hat + dp``, ``R = exp(dtheta) R_hat``). A
+trajectory without covariances gets all-zero covariances (ROS: unknown).
+"""
+
+from __future__ import annotations
+
+import os
+import re
+from collections.abc import Mapping
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from formats.errors import DataError, UsageError
+from formats.logwriter import LogWriter
+from formats.records import Header, Path, Pose, PoseWithCovariance, Trajectory
+
+ROS_COV_ORDER = ("x", "y", "z", "rx", "ry", "rz")
+# Names a state component may carry in Trajectory.cov_order -> ROS component.
+_ALIASES = {"x": "x", "y": "y", "z": "z", "rx": "rx", "ry": "ry", "rz": "rz",
+            "roll": "rx", "pitch": "ry", "yaw": "rz"}
+_NAME = re.compile(r"[A-Za-z][A-Za-z0-9_]*")
+
+
+def pose_topic(name: str) -> str:
+    """Topic of the per-pose messages of estimate ``name``."""
+    return f"/scanloc/{name}/pose"
+
+
+def path_topic(name: str) -> str:
+    """Topic of the path message of estimate ``name``."""
+    return f"/scanloc/{name}/path"
+
+
+def ros_covariances(traj: Trajectory) -> np.ndarray:
+    """Covariances of ``traj`` in the ROS convention, ``(N, 6, 6)``.
+
+    Order x y z rx ry rz; both blocks in the pose frame. For ``cov_frame == "body"``
+    (``R = R_hat exp(phi)``, ``p = p_hat + R_hat rho``) the map to the pose-frame
+    perturbation is exact: ``dp = R_hat rho`` and, since ``R_hat exp(phi) R_hatᵀ =
+    exp(R_hat phi)``, ``dtheta = R_hat phi``; so ``C_ros = J C Jᵀ`` with
+    ``J = diag(R_hat, R_hat)``. ``cov_frame == "world"`` needs only the reordering.
+
+    Raises:
+        DataError: Unknown state names or covariance frame, or wrong shape.
+    """
+    n = len(traj)
+    if traj.cov is None:
+        return np.zeros((n, 6, 6))
+    cov = np.asarray(traj.cov, dtype=np.float64)
+    if cov.shape != (n, 6, 6):
+        raise DataError(f"covariances have shape {cov.shape}, expected ({n}, 6, 6)")
+    names = [_ALIASES.get(s) for s in traj.cov_order]
+    if sorted(c for c in names if c) != sorted(ROS_COV_ORDER):
+        raise DataError(f"covariance state order {list(traj.cov_order)} does not name "
+                        "3 rotations (roll/pitch/yaw or rx/ry/rz) and x, y, z")
+    idx = [names.index(c) for c in ROS_COV_ORDER]
+    out = cov[:, idx][:, :, idx]
+    if traj.cov_frame == "body":
+        J = np.zeros((n, 6, 6))
+        R = Rotation.from_quat(np.asarray(traj.quat_xyzw, dtype=np.float64)).as_matrix()
+        J[:, :3, :3] = R
+        J[:, 3:, 3:] = R
+        out = J @ out @ J.transpose(0, 2, 1)
+    elif traj.cov_frame != "world":
+        raise DataError(f"unknown covariance frame {traj.cov_frame!r}; expected body or world")
+    return out
+
+
+def write_result_mcap(path: str | os.PathLike[str], trajectories: Mapping[str, Trajectory], *,
+                      frame_id: str | None = "map") -> None:
+    """Write the estimated trajectories as an MCAP file (CDR, ROS 2 schemas), atomically.
+
+    Args:
+        path: Destination ``.mcap`` file.
+        trajectories: Estimate name (a ROS name: letter, then letters, digits, ``_``)
+            to trajectory; the name becomes part of the topics (see module doc).
+        frame_id: ``header.frame_id`` of every message; ``None`` uses each
+            trajectory's own ``frame_id``.
+
+    Raises:
+        UsageError: An estimate name is not a valid ROS name component.
+        DataError: A trajectory's covariances cannot be converted (see :func:`ros_covariances`).
+    """
+    for name in trajectories:
+        if not _NAME.fullmatch(name):
+            raise UsageError(f"{path}: estimate name {name!r} is not a valid topic component "
+                             "(a letter, then letters, digits or '_')")
+    names = list(trajectories)
+    for name in names:
+        _check_values(path, name, trajectories[name])
+    covs = {name: ros_covariances(traj) for name, traj in trajectories.items()}
+    # (t_ns, 0 = pose / 1 = path, estimate index, pose index), written in log-time order
+    events: list[tuple[int, int, int, int]] = []
+    for k, name in enumerate(names):
+        t_ns = np.asarray(trajectories[name].t_ns, dtype=np.int64).tolist()
+        events.extend((t, 0, k, i) for i, t in enumerate(t_ns))
+        if t_ns:
+            events.append((t_ns[-1], 1, k, -1))
+    events.sort()
+    with LogWriter(path, fmt="mcap") as w:
+        for t, kind, k, i in events:
+            name = names[k]
+            traj = trajectories[name]
+            frame = traj.frame_id if frame_id is None else frame_id
+            if kind == 0:
+                w.write(pose_topic(name), PoseWithCovariance(
+                    header=Header(stamp_ns=t, frame_id=frame),
+                    position=np.asarray(traj.xyz[i], dtype=np.float64),
+                    quat_xyzw=np.asarray(traj.quat_xyzw[i], dtype=np.float64),
+                    cov=covs[name][i]), t_ns=t)
+            else:
+                w.write(path_topic(name), _path(traj, frame, t), t_ns=t)
+
+
+def _check_values(path: object, name: str, traj: Trajectory) -> None:
+    t_ns = np.asarray(traj.t_ns)
+    n = len(traj)
+    if np.asarray(traj.xyz).shape != (n, 3) or np.asarray(traj.quat_xyzw).shape != (n, 4):
+        raise DataError(f"{path}: estimate {name}: expected xyz (N, 3) and quat_xyzw (N, 4) "
+                        f"for N = {n} stamps")
+    if n and int(t_ns.min()) < 0:
+        raise DataError(f"{path}: estimate {name}: MCAP log times must be >= 0 ns, "
+                        f"got {int(t_ns.min())}")
+    for field in ("xyz", "quat_xyzw", "cov"):
+        value = getattr(traj, field)
+        if value is not None and not np.all(np.isfinite(value)):
+            raise DataError(f"{path}: estimate {name}: {field} holds NaN or inf")
+
+
+def _path(traj: Trajectory, frame: str, t_last: int) -> Path:
+    poses = tuple(
+        Pose(header=Header(stamp_ns=int(t), frame_id=frame), position=p, quat_xyzw=q)
+        for t, p, q in zip(np.asarray(traj.t_ns).tolist(), np.asarray(traj.xyz, dtype=np.float64),
+                           np.asarray(traj.quat_xyzw, dtype=np.float64)))
+    return Path(header=Header(stamp_ns=t_last, frame_id=frame), poses=poses)
