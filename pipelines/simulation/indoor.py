@@ -38,8 +38,9 @@ BOXES = (
     Box((2.9, 1.0), (0.5, 0.4, 0.45), 0.3),
     Box((2.8, -0.4), (0.6, 0.4, 0.30), -0.2),
     Box((3.6, 0.3), (0.4, 0.6, 0.80), 0.0),
-    Box((0.0, 2.0), (0.5, 0.4, 0.50), 0.5),
+    Box((0.0, 1.7), (0.5, 0.4, 0.50), 0.5),
     Box((-0.3, -1.2), (0.4, 0.5, 0.60), 0.0),
+    Box((2.0, 2.05), (0.5, 0.3, 0.40), 0.0),
 )
 # kinect-corridor: 15 m long (x), 2 m wide (y in -1..1), 2.4 m high, with ceiling, no boxes.
 CORRIDOR_ORIGIN_M = (0.0, -1.0, 0.0)
@@ -209,7 +210,7 @@ def _build(name: str, world: World, drive: DiffDrive, seed: int, duration_s: flo
 
 
 def mocap_room() -> World:
-    """The 5 m x 4 m area of ``kinect-line`` and ``kinect-circle`` with its five boxes."""
+    """The 5 m x 4 m area of ``kinect-line`` and ``kinect-circle`` with its six boxes."""
     return room_world(ROOM_SIZE_M, ROOM_ORIGIN_M, BOXES, with_ceiling=False)
 
 
@@ -278,7 +279,7 @@ Options (--set key=value): depth_as, depth_size, depth_rate_hz, odom_rate_hz, mo
 counts_per_m, slip_std, scale_std, sigma_q_per_m, disparity_step_per_m, map_density_per_m2."""
 
 _ROOM = ("World: 5 m x 4 m area (x -0.5..4.5, y -1.5..2.5), floor and four 2 m walls, no "
-         "ceiling, five boxes 0.3-0.8 m high as landmarks.")
+         "ceiling, six boxes 0.3-0.8 m high as landmarks.")
 
 LINE = register(Scenario(
     "kinect-line", "Kinect + wheel odometry, 1.8 m straight line in a 5 m x 4 m room with boxes",
