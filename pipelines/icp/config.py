@@ -1,0 +1,127 @@
+"""Every parameter of the ICP localization core, with documented defaults.
+
+Values the paper's extracted text leaves uncertain (lost zeros) are parameters, never buried
+constants; ``docs/icp.md`` lists each one with its reading of the paper.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class IcpConfig:
+    """Parameters of preprocessing, ICP, its covariance, the map and the filters.
+
+    Attributes (units in names; "None" disables an option):
+        n_pairs: points selected from each scan by normal-space sampling (paper: 3000).
+        n_buckets: normal-space buckets N_p; also the N_p of eq. 14 (text reads "3").
+        sampling: ``"normal_space"`` (paper) or ``"uniform"``.
+        edge_jump_rel: depth-edge rule: a pixel is an edge if a neighbour's depth differs by more
+            than ``edge_jump_rel * depth + edge_jump_abs_m`` or is missing.
+        edge_jump_abs_m: see ``edge_jump_rel``.
+        edge_radius_px: neighbourhood radius (pixels) of the edge test.
+        normal_radius_px: half-size of the square window of the organized-grid plane fit.
+        normal_min_points: fewer valid window points than this -> no normal (point dropped).
+        min_range_m / max_range_m: depth gate on scan points (Kinect: 1-3 m recommended, 5 m max).
+        reject_distance_m: pairs farther apart than this are rejected (paper: 0.25 m).
+        reject_normal_angle_deg: pairs whose normals differ by more are rejected (paper: 45°);
+            the test ignores the normals' sign.
+        max_iterations: ICP iterations (paper: 25, fixed).
+        stop_rotation_rad / stop_translation_m: stop early when a step's correction is below both;
+            ``None`` means run all ``max_iterations`` (paper).
+        min_pairs: fewer kept pairs than this -> the scan is not used as a measurement.
+        kdtree_workers: threads for ``cKDTree.query`` (-1 = all cores).
+        covariance_method: ``"eq14"`` (``δ² N/N_p A⁻¹``, paper) or ``"hessian"`` (``σ² A⁻¹``).
+        delta_m: δ of eq. 14, the correlated depth-resolution error (paper: about 1 cm).
+        sigma_m: σ of the Hessian method, the independent point noise.
+        degeneracy_rel_eig: an eigen-direction of A (after scaling rotations by the cloud's RMS
+            radius) whose eigenvalue is below this fraction of the largest is unobservable.
+        unobservable_variance: variance given along unobservable directions (rad² or m²): huge but
+            finite, so a covariance can always be written and inverted.
+        map_voxel_m: voxel size of the map (and of points added to it).
+        novelty_distance_m: a scan point farther than this from the map is "novel".
+        novelty_fraction: a scan whose novel fraction exceeds this is aggregated into the map.
+        sigma_mu_x_mps: on-axis forward-speed noise std (paper text ".1": 0.1 m/s, per sample).
+        sigma_omega_z_radps: on-axis yaw-rate noise std (paper text ".2": 0.2 rad/s, per sample).
+        off_axis_ratio: off-axis variances as a fraction of the on-axis ones (paper text ".1").
+        odometry_rate_hz: odometry sample rate; turns per-sample stds into noise densities.
+        cv_sigma_omega_radps / cv_sigma_mu_mps: constant-velocity prediction (no odometry): std of
+            the unknown change of body angular / linear velocity per second (random walk).
+        kappa1_counts_per_m: wheel encoder counts per metre (text reads "788"; maybe 7880).
+        kappa2_track_m: distance between the wheel-ground contact points (paper: 0.44 m).
+        transition: ``"expm"`` (Φ = expm(A dt)) or ``"first_order"`` (Φ = I + A dt).
+    """
+
+    n_pairs: int = 3000
+    n_buckets: int = 3
+    sampling: str = "normal_space"
+    edge_jump_rel: float = 0.05
+    edge_jump_abs_m: float = 0.02
+    edge_radius_px: int = 2
+    normal_radius_px: int = 3
+    normal_min_points: int = 12
+    min_range_m: float = 0.3
+    max_range_m: float = 5.0
+    reject_distance_m: float = 0.25
+    reject_normal_angle_deg: float = 45.0
+    max_iterations: int = 25
+    stop_rotation_rad: float | None = 1e-6
+    stop_translation_m: float | None = 1e-6
+    min_pairs: int = 30
+    kdtree_workers: int = -1
+    covariance_method: str = "eq14"
+    delta_m: float = 0.01
+    sigma_m: float = 0.01
+    degeneracy_rel_eig: float = 1e-4
+    unobservable_variance: float = 1e4
+    map_voxel_m: float = 0.02
+    novelty_distance_m: float = 0.05
+    novelty_fraction: float = 0.3
+    sigma_mu_x_mps: float = 0.1
+    sigma_omega_z_radps: float = 0.2
+    off_axis_ratio: float = 0.1
+    odometry_rate_hz: float = 50.0
+    cv_sigma_omega_radps: float = 0.5
+    cv_sigma_mu_mps: float = 0.5
+    kappa1_counts_per_m: float = 788.0
+    kappa2_track_m: float = 0.44
+    transition: str = "expm"
+
+    def __post_init__(self) -> None:
+        from formats.errors import ConfigError
+
+        if self.sampling not in ("normal_space", "uniform"):
+            raise ConfigError(f"icp.sampling: expected 'normal_space' or 'uniform', got {self.sampling!r}")
+        if self.covariance_method not in ("eq14", "hessian"):
+            raise ConfigError(
+                f"icp.covariance_method: expected 'eq14' or 'hessian', got {self.covariance_method!r}"
+            )
+        if self.transition not in ("expm", "first_order"):
+            raise ConfigError(f"icp.transition: expected 'expm' or 'first_order', got {self.transition!r}")
+        for name in ("n_pairs", "n_buckets", "max_iterations", "min_pairs"):
+            if getattr(self, name) < 1:
+                raise ConfigError(f"icp.{name}: must be >= 1, got {getattr(self, name)}")
+        for name in ("reject_distance_m", "delta_m", "sigma_m", "map_voxel_m", "kappa1_counts_per_m",
+                     "kappa2_track_m", "odometry_rate_hz", "unobservable_variance"):
+            if not getattr(self, name) > 0:
+                raise ConfigError(f"icp.{name}: must be > 0, got {getattr(self, name)}")
+
+    @classmethod
+    def paper(cls) -> IcpConfig:
+        """The paper's settings: 3000 pairs, normal-space sampling, 0.25 m / 45°, 25 fixed iterations."""
+        return cls(
+            n_pairs=3000,
+            sampling="normal_space",
+            reject_distance_m=0.25,
+            reject_normal_angle_deg=45.0,
+            max_iterations=25,
+            stop_rotation_rad=None,
+            stop_translation_m=None,
+            covariance_method="eq14",
+        )
+
+    def replace(self, **changes: object) -> IcpConfig:
+        """Copy with some fields changed (validated again)."""
+        return dataclasses.replace(self, **changes)  # type: ignore[arg-type]

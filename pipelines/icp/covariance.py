@@ -1,0 +1,134 @@
+"""Covariance of the point-to-plane ICP estimate, safe for degenerate scenes.
+
+Two models (paper §III-C), selected by ``IcpConfig.covariance_method``:
+
+- ``"hessian"``: ``cov = σ² A⁻¹`` — independent, isotropic point noise σ (eq. 13 with
+  E[w_i w_jᵀ] = 0 for i ≠ j). Right for white noise, absurdly small for a Kinect.
+- ``"eq14"``: ``cov ≈ δ² (N / N_p) A⁻¹`` — the correlated depth-resolution error δ, N kept pairs,
+  N_p normal-space buckets (paper eq. 14).
+
+``A = Σ H_iᵀ H_i`` mixes units (rotation rows carry metres). Degeneracy is therefore judged
+after scaling rotations by a length L (the cloud's RMS radius about the solve-frame origin):
+``A_s = D A D`` with ``D = diag(I/L, I)``; an eigen-direction with eigenvalue below
+``degeneracy_rel_eig`` of the largest is unobservable. The information ``A / scale`` is returned
+as is (it may be singular); the covariance is the pseudo-inverse on the observable directions
+plus ``unobservable_variance`` along the unobservable ones, so it is finite, positive definite and
+invertible — never NaN.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from formats.errors import PipelineError
+
+
+@dataclass(frozen=True)
+class IcpCovariance:
+    """Uncertainty of an ICP pose in one frame (perturbation order rotation, translation).
+
+    Attributes:
+        cov: ``(6, 6)`` finite positive-definite covariance, rad² / m².
+        info: ``(6, 6)`` information (inverse covariance on the observable part), may be singular.
+        eigenvalues: ``(6,)`` ascending eigenvalues of the length-scaled normal matrix ``A_s``.
+        degenerate: True when at least one direction is unobservable.
+        unobservable: ``(k, 6)`` unit directions (rotation, translation) not constrained by the scene.
+        method: ``"hessian"`` or ``"eq14"``.
+        scale: the factor multiplying ``A⁻¹`` (σ² or δ² N / N_p), m².
+    """
+
+    cov: np.ndarray
+    info: np.ndarray
+    eigenvalues: np.ndarray
+    degenerate: bool
+    unobservable: np.ndarray
+    method: str
+    scale: float
+
+    def transformed(self, Ad: np.ndarray) -> IcpCovariance:
+        """The same uncertainty for the perturbation ``xi' = Ad xi`` (e.g. ``Ad = se3_adjoint(T_body_sensor)``).
+
+        ``cov' = Ad cov Adᵀ``, ``info' = Ad⁻ᵀ info Ad⁻¹``, directions ``Ad v`` (renormalised).
+        """
+        Ad_inv = np.linalg.inv(Ad)
+        dirs = self.unobservable @ Ad.T
+        if dirs.shape[0]:
+            dirs = dirs / np.linalg.norm(dirs, axis=1, keepdims=True)
+        return IcpCovariance(
+            cov=_sym(Ad @ self.cov @ Ad.T),
+            info=_sym(Ad_inv.T @ self.info @ Ad_inv),
+            eigenvalues=self.eigenvalues,
+            degenerate=self.degenerate,
+            unobservable=dirs,
+            method=self.method,
+            scale=self.scale,
+        )
+
+
+def _sym(M: np.ndarray) -> np.ndarray:
+    return 0.5 * (M + M.T)
+
+
+def icp_covariance(
+    A: np.ndarray,
+    n_pairs: int,
+    *,
+    method: str = "eq14",
+    sigma_m: float = 0.01,
+    delta_m: float = 0.01,
+    n_buckets: int = 3,
+    length_scale_m: float = 1.0,
+    degeneracy_rel_eig: float = 1e-4,
+    unobservable_variance: float = 1e4,
+) -> IcpCovariance:
+    """Covariance of the ICP estimate from its normal matrix ``A = Σ H_iᵀ H_i``.
+
+    Args:
+        A: ``(6, 6)`` normal matrix of the last ICP iteration (order rotation, translation).
+        n_pairs: N, the number of kept pairs that built ``A``.
+        method: ``"hessian"`` (``σ² A⁻¹``) or ``"eq14"`` (``δ² N / N_p A⁻¹``).
+        sigma_m: σ of the Hessian method, m.
+        delta_m: δ of eq. 14, m.
+        n_buckets: N_p of eq. 14.
+        length_scale_m: L used to scale rotations when judging degeneracy (RMS point radius).
+        degeneracy_rel_eig: relative eigenvalue threshold below which a direction is unobservable.
+        unobservable_variance: variance along unobservable directions in scaled units (m²).
+
+    Returns:
+        :class:`IcpCovariance` in the frame ``A`` was built in.
+
+    Raises:
+        PipelineError: if ``A`` is not a finite ``(6, 6)`` matrix.
+    """
+    A = np.asarray(A, dtype=np.float64)
+    if A.shape != (6, 6) or not np.all(np.isfinite(A)):
+        raise PipelineError(f"ICP covariance: A must be a finite 6x6 matrix, got shape {A.shape}")
+    if method == "hessian":
+        scale = sigma_m**2
+    elif method == "eq14":
+        scale = delta_m**2 * max(n_pairs, 1) / n_buckets  # eq. 14
+    else:
+        raise PipelineError(f"ICP covariance: unknown method {method!r} (expected 'hessian' or 'eq14')")
+    L = length_scale_m if length_scale_m > 0 else 1.0
+    d = np.array([1 / L, 1 / L, 1 / L, 1.0, 1.0, 1.0])
+    A_s = _sym(A * d[:, None] * d[None, :])
+    lam, V = np.linalg.eigh(A_s)
+    lam_max = float(max(lam[-1], 0.0))
+    observable = lam > degeneracy_rel_eig * lam_max if lam_max > 0 else np.zeros(6, bool)
+    inv_lam = np.where(observable, scale / np.where(observable, lam, 1.0), unobservable_variance)
+    cov_s = (V * inv_lam) @ V.T
+    cov = _sym(cov_s * d[:, None] * d[None, :])
+    dirs = (V[:, ~observable] * d[:, None]).T
+    if dirs.shape[0]:
+        dirs = dirs / np.linalg.norm(dirs, axis=1, keepdims=True)
+    return IcpCovariance(
+        cov=cov,
+        info=_sym(A / scale),
+        eigenvalues=lam,
+        degenerate=bool(np.any(~observable)),
+        unobservable=dirs,
+        method=method,
+        scale=float(scale),
+    )

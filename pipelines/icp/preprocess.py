@@ -1,0 +1,228 @@
+"""Scan preprocessing: depth edges, normals, normal-space sampling, voxel downsampling.
+
+Organized clouds are ``(H, W, 3)`` float arrays in the sensor frame with NaN where the sensor gave
+no depth; the sensor sits at the origin and looks along +z (optical frame), but nothing here relies
+on the axis, only on the origin (normals are oriented towards it).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from pipelines.icp.config import IcpConfig
+
+
+def depth_edge_mask(
+    xyz: np.ndarray, jump_rel: float, jump_abs_m: float, radius_px: int
+) -> np.ndarray:
+    """Pixels at or next to a depth discontinuity or a hole.
+
+    Args:
+        xyz: organized cloud ``(H, W, 3)``, NaN for missing points.
+        jump_rel: relative range jump that makes an edge (fraction of the pixel's range).
+        jump_abs_m: absolute part of the jump threshold, m.
+        radius_px: a pixel is an edge if any pixel within this Chebyshev radius jumps or is missing.
+
+    Returns:
+        ``(H, W)`` bool, True at edges, holes and image borders closer than ``radius_px``.
+    """
+    rng_m = np.linalg.norm(xyz, axis=-1)
+    valid = np.isfinite(rng_m)
+    filled = np.where(valid, rng_m, np.inf)
+    H, W = rng_m.shape
+    edge = ~valid
+    r = int(radius_px)
+    edge[:r, :] = True
+    edge[H - r:, :] = True
+    edge[:, :r] = True
+    edge[:, W - r:] = True
+    thresh = jump_rel * np.where(valid, rng_m, 0.0) + jump_abs_m
+    for dr in range(-r, r + 1):
+        for dc in range(-r, r + 1):
+            if dr == 0 and dc == 0:
+                continue
+            rs = slice(max(dr, 0), H + min(dr, 0))
+            rd = slice(max(-dr, 0), H + min(-dr, 0))
+            cs = slice(max(dc, 0), W + min(dc, 0))
+            cd = slice(max(-dc, 0), W + min(-dc, 0))
+            with np.errstate(invalid="ignore"):
+                jump = np.abs(filled[rs, cs] - filled[rd, cd]) > thresh[rd, cd]
+            edge[rd, cd] |= jump | ~np.isfinite(filled[rs, cs])
+    return edge
+
+
+def _window_sums(integral: np.ndarray, rows: np.ndarray, cols: np.ndarray, k: int) -> np.ndarray:
+    """Sums over the clipped ``(2k+1)²`` windows centred at (rows, cols) of a padded integral image."""
+    H, W = integral.shape[0] - 1, integral.shape[1] - 1
+    r0, r1 = np.clip(rows - k, 0, H), np.clip(rows + k + 1, 0, H)
+    c0, c1 = np.clip(cols - k, 0, W), np.clip(cols + k + 1, 0, W)
+    return integral[r1, c1] - integral[r0, c1] - integral[r1, c0] + integral[r0, c0]
+
+
+def organized_normals(
+    xyz: np.ndarray, rows: np.ndarray, cols: np.ndarray, radius_px: int, min_points: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Unit normals at selected pixels by a least-squares plane fit over a pixel window.
+
+    The 10 moments of the valid points (count, Σp, Σppᵀ) come from integral images, so the cost
+    is O(H·W) once plus O(1) per requested pixel. Each normal is the eigenvector of the window's
+    point covariance with the smallest eigenvalue, oriented towards the sensor (origin).
+
+    Args:
+        xyz: organized cloud ``(H, W, 3)`` in the sensor frame, NaN for missing points.
+        rows, cols: ``(M,)`` int pixel coordinates where normals are wanted.
+        radius_px: window half-size.
+        min_points: windows with fewer valid points give no normal.
+
+    Returns:
+        ``normals`` ``(M, 3)`` (zeros where not ok) and ``ok`` ``(M,)`` bool.
+    """
+    valid = np.all(np.isfinite(xyz), axis=-1)
+    p = np.where(valid[..., None], xyz, 0.0)
+    # moments: 1, x, y, z, xx, xy, xz, yy, yz, zz
+    iu = np.triu_indices(3)
+    chans = np.concatenate(
+        [valid[..., None].astype(np.float64), p, (p[..., :, None] * p[..., None, :])[..., iu[0], iu[1]]],
+        axis=-1,
+    )
+    integral = np.zeros((chans.shape[0] + 1, chans.shape[1] + 1, chans.shape[2]))
+    integral[1:, 1:] = chans.cumsum(0).cumsum(1)
+    s = _window_sums(integral, rows, cols, int(radius_px))
+    n = s[:, 0]
+    ok = n >= min_points
+    n_safe = np.maximum(n, 1.0)
+    mean = s[:, 1:4] / n_safe[:, None]
+    second = np.zeros((len(n), 3, 3))
+    second[:, iu[0], iu[1]] = s[:, 4:] / n_safe[:, None]
+    second[:, iu[1], iu[0]] = second[:, iu[0], iu[1]]
+    cov = second - mean[:, :, None] * mean[:, None, :]
+    _, vecs = np.linalg.eigh(cov)
+    normals = vecs[:, :, 0]
+    centre = xyz[rows, cols]
+    flip = np.einsum("ij,ij->i", normals, np.nan_to_num(centre)) > 0.0  # must face the origin
+    normals[flip] *= -1.0
+    ok &= np.all(np.isfinite(normals), axis=1) & valid[rows, cols]
+    normals[~ok] = 0.0
+    return normals, ok
+
+
+def fibonacci_directions(n: int) -> np.ndarray:
+    """``n`` near-uniform unit vectors on the sphere ``(n, 3)`` (the normal-space buckets)."""
+    i = np.arange(n) + 0.5
+    z = 1.0 - 2.0 * i / n
+    r = np.sqrt(np.maximum(0.0, 1.0 - z * z))
+    phi = np.pi * (1.0 + 5.0**0.5) * i
+    return np.stack([r * np.cos(phi), r * np.sin(phi), z], axis=1)
+
+
+def normal_space_sample(
+    normals: np.ndarray, n_samples: int, n_buckets: int, rng: np.random.Generator
+) -> np.ndarray:
+    """Indices of ``n_samples`` points drawn evenly across ``n_buckets`` normal directions.
+
+    Each normal goes to the nearest of :func:`fibonacci_directions` ``(n_buckets)``; points are
+    then taken round-robin over the buckets, uniformly at random within each (Rusinkiewicz &
+    Levoy's normal-space sampling), so small surfaces are not drowned by large ones.
+
+    Returns:
+        ``(min(n_samples, M),)`` int indices into ``normals`` ``(M, 3)``.
+    """
+    m = normals.shape[0]
+    if m <= n_samples:
+        return rng.permutation(m)
+    bucket = np.argmax(normals @ fibonacci_directions(n_buckets).T, axis=1)
+    perm = rng.permutation(m)
+    b = bucket[perm]
+    order = np.argsort(b, kind="stable")
+    counts = np.bincount(b, minlength=n_buckets)
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    rank = np.empty(m, dtype=np.int64)
+    rank[order] = np.arange(m) - np.repeat(starts, counts)
+    key = rank * n_buckets + b
+    return perm[np.argsort(key, kind="stable")[:n_samples]]
+
+
+def voxel_downsample(
+    points: np.ndarray, normals: np.ndarray | None, voxel_m: float
+) -> tuple[np.ndarray, np.ndarray | None]:
+    """Average points (and normals, renormalised) per cubic voxel of side ``voxel_m``.
+
+    Args:
+        points: ``(N, 3)`` m. normals: ``(N, 3)`` unit or None.
+
+    Returns:
+        ``(M, 3)`` points and ``(M, 3)`` normals (or None), voxels in a deterministic order.
+    """
+    keys = np.floor(points / voxel_m).astype(np.int64)
+    keys -= keys.min(axis=0)
+    span = keys.max(axis=0) + 1
+    flat = (keys[:, 0] * span[1] + keys[:, 1]) * span[2] + keys[:, 2]
+    _, inverse, counts = np.unique(flat, return_inverse=True, return_counts=True)
+    out = np.stack([np.bincount(inverse, points[:, k]) for k in range(3)], axis=1) / counts[:, None]
+    if normals is None:
+        return out, None
+    nsum = np.stack([np.bincount(inverse, normals[:, k]) for k in range(3)], axis=1)
+    norm = np.linalg.norm(nsum, axis=1, keepdims=True)
+    return out, nsum / np.where(norm > 0.0, norm, 1.0)
+
+
+def select_scan_points(
+    xyz: np.ndarray, cfg: IcpConfig, rng: np.random.Generator
+) -> tuple[np.ndarray, np.ndarray]:
+    """The ICP source points of one organized scan: away from edges, with normals, sampled.
+
+    Steps: range gate and depth-edge mask; a random subset of at most ``8 · n_pairs`` candidate
+    pixels (bounds the cost); normals by :func:`organized_normals`; ``cfg.n_pairs`` points by
+    normal-space (or uniform) sampling.
+
+    Args:
+        xyz: organized cloud ``(H, W, 3)`` in the sensor frame, NaN for missing points.
+        cfg: parameters (``edge_*``, ``normal_*``, ``*_range_m``, ``n_pairs``, ``n_buckets``).
+        rng: random generator (the sampling is random; seed it for reproducibility).
+
+    Returns:
+        ``points`` ``(n, 3)`` and unit ``normals`` ``(n, 3)`` in the sensor frame, ``n <= n_pairs``.
+    """
+    xyz = np.asarray(xyz, dtype=np.float64)
+    rng_m = np.linalg.norm(xyz, axis=-1)
+    with np.errstate(invalid="ignore"):
+        keep = (rng_m >= cfg.min_range_m) & (rng_m <= cfg.max_range_m)
+    keep &= ~depth_edge_mask(xyz, cfg.edge_jump_rel, cfg.edge_jump_abs_m, cfg.edge_radius_px)
+    rows, cols = np.nonzero(keep)
+    n_cand = min(rows.shape[0], 8 * cfg.n_pairs)
+    pick = rng.choice(rows.shape[0], size=n_cand, replace=False) if n_cand < rows.shape[0] else slice(None)
+    rows, cols = rows[pick], cols[pick]
+    normals, ok = organized_normals(xyz, rows, cols, cfg.normal_radius_px, cfg.normal_min_points)
+    points, normals = xyz[rows[ok], cols[ok]], normals[ok]
+    return _sample(points, normals, cfg, rng)
+
+
+def _sample(
+    points: np.ndarray, normals: np.ndarray, cfg: IcpConfig, rng: np.random.Generator
+) -> tuple[np.ndarray, np.ndarray]:
+    if cfg.sampling == "normal_space":
+        idx = normal_space_sample(normals, cfg.n_pairs, cfg.n_buckets, rng)
+    else:
+        idx = rng.permutation(points.shape[0])[: cfg.n_pairs]
+    return points[idx], normals[idx]
+
+
+def estimate_normals(points: np.ndarray, radius_m: float, max_nn: int = 30,
+                     viewpoint: np.ndarray | None = None) -> np.ndarray:
+    """Normals of an unorganized cloud (a map) with Open3D's hybrid-radius plane fit.
+
+    Args:
+        points: ``(N, 3)`` m.
+        radius_m: neighbourhood radius. max_nn: at most this many neighbours.
+        viewpoint: ``(3,)`` if given, normals are oriented towards it.
+
+    Returns:
+        ``(N, 3)`` unit normals.
+    """
+    import open3d as o3d  # heavy import kept local
+
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.ascontiguousarray(points)))
+    pcd.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=radius_m, max_nn=max_nn))
+    if viewpoint is not None:
+        pcd.orient_normals_towards_camera_location(np.asarray(viewpoint, dtype=np.float64))
+    return np.asarray(pcd.normals)
