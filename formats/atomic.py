@@ -8,6 +8,7 @@ content), and the temporary file is removed.
 from __future__ import annotations
 
 import contextlib
+import functools
 import os
 import tempfile
 from collections.abc import Iterator
@@ -19,8 +20,12 @@ from formats.errors import UsageError
 PathLike = str | os.PathLike[str]
 
 
+@functools.lru_cache(maxsize=1)
 def _default_mode() -> int:
-    """File mode a plain ``open(path, "w")`` would give (0o666 minus the umask)."""
+    """File mode a plain ``open(path, "w")`` would give (0o666 minus the umask).
+
+    Read once: querying the umask briefly sets it, which must not race other threads.
+    """
     umask = os.umask(0)
     os.umask(umask)
     return 0o666 & ~umask

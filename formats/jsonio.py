@@ -5,6 +5,7 @@ The same object always gives the same bytes, so JSON outputs are deterministic.
 
 from __future__ import annotations
 
+import enum
 import json
 import math
 import os
@@ -18,7 +19,7 @@ from formats.atomic import atomic_write_text
 
 
 def to_jsonable(obj: Any) -> Any:
-    """``obj`` with numpy scalars/arrays, tuples, sets and paths turned into JSON types.
+    """``obj`` with numpy scalars/arrays, tuples, sets, enums and paths turned into JSON types.
 
     Raises:
         ValueError: A float is NaN or infinite (JSON has no such value), or a type is unknown.
@@ -33,6 +34,8 @@ def to_jsonable(obj: Any) -> Any:
         return to_jsonable(obj.tolist())
     if isinstance(obj, np.generic):
         return to_jsonable(obj.item())
+    if isinstance(obj, enum.Enum):
+        return to_jsonable(obj.value)
     if isinstance(obj, PurePath):
         return str(obj)
     if isinstance(obj, float) and not math.isfinite(obj):

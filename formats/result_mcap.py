@@ -5,7 +5,8 @@ Per estimate ``<name>`` (e.g. ``iekf``):
 - ``/scanloc/<name>/pose``: ``geometry_msgs/msg/PoseWithCovarianceStamped``, one per
   pose, log time = publish time = header stamp = the pose's ``t_ns``;
 - ``/scanloc/<name>/path``: ``nav_msgs/msg/Path``, the whole trajectory once, at the
-  last pose's stamp (after that pose).
+  last pose's stamp (after that pose); with ``path_period_s`` also the path so far
+  every ``path_period_s`` seconds of stamp time (a growing path for playback).
 
 Messages of all estimates are written in log-time order (ties: pose before path,
 then estimate name order). The covariance is converted to the ROS convention:
@@ -80,7 +81,7 @@ def ros_covariances(traj: Trajectory) -> np.ndarray:
 
 
 def write_result_mcap(path: str | os.PathLike[str], trajectories: Mapping[str, Trajectory], *,
-                      frame_id: str | None = "map") -> None:
+                      frame_id: str | None = "map", path_period_s: float | None = None) -> None:
     """Write the estimated trajectories as an MCAP file (CDR, ROS 2 schemas), atomically.
 
     Args:
@@ -89,6 +90,9 @@ def write_result_mcap(path: str | os.PathLike[str], trajectories: Mapping[str, T
             to trajectory; the name becomes part of the topics (see module doc).
         frame_id: ``header.frame_id`` of every message; ``None`` uses each
             trajectory's own ``frame_id``.
+        path_period_s: If given (> 0), also write the path so far at the first pose
+            at or after each multiple of this period from the first stamp. The file
+            grows with the square of the length: ~1 s suits runs of minutes.
 
     Raises:
         UsageError: An estimate name is not a valid ROS name component.
@@ -98,31 +102,36 @@ def write_result_mcap(path: str | os.PathLike[str], trajectories: Mapping[str, T
         if not _NAME.fullmatch(name):
             raise UsageError(f"{path}: estimate name {name!r} is not a valid topic component "
                              "(a letter, then letters, digits or '_')")
+    if path_period_s is not None and not path_period_s > 0:
+        raise UsageError(f"{path}: path period must be > 0 s, got {path_period_s}")
     names = list(trajectories)
     for name in names:
         _check_values(path, name, trajectories[name])
     covs = {name: ros_covariances(traj) for name, traj in trajectories.items()}
+    frames = {name: traj.frame_id if frame_id is None else frame_id
+              for name, traj in trajectories.items()}
     # (t_ns, 0 = pose / 1 = path, estimate index, pose index), written in log-time order
     events: list[tuple[int, int, int, int]] = []
     for k, name in enumerate(names):
-        t_ns = np.asarray(trajectories[name].t_ns, dtype=np.int64).tolist()
-        events.extend((t, 0, k, i) for i, t in enumerate(t_ns))
-        if t_ns:
-            events.append((t_ns[-1], 1, k, -1))
+        t_ns = np.asarray(trajectories[name].t_ns, dtype=np.int64)
+        events.extend((t, 0, k, i) for i, t in enumerate(t_ns.tolist()))
+        events.extend((int(t_ns[i]), 1, k, i) for i in _path_indices(t_ns, path_period_s))
     events.sort()
+    path_poses = {name: _path_poses(traj, frames[name]) for name, traj in trajectories.items()}
     with LogWriter(path, fmt="mcap") as w:
         for t, kind, k, i in events:
             name = names[k]
             traj = trajectories[name]
-            frame = traj.frame_id if frame_id is None else frame_id
+            header = Header(stamp_ns=t, frame_id=frames[name])
             if kind == 0:
                 w.write(pose_topic(name), PoseWithCovariance(
-                    header=Header(stamp_ns=t, frame_id=frame),
+                    header=header,
                     position=np.asarray(traj.xyz[i], dtype=np.float64),
                     quat_xyzw=np.asarray(traj.quat_xyzw[i], dtype=np.float64),
                     cov=covs[name][i]), t_ns=t)
             else:
-                w.write(path_topic(name), _path(traj, frame, t), t_ns=t)
+                w.write(path_topic(name), Path(header=header, poses=path_poses[name][:i + 1]),
+                        t_ns=t)
 
 
 def _check_values(path: object, name: str, traj: Trajectory) -> None:
@@ -140,9 +149,21 @@ def _check_values(path: object, name: str, traj: Trajectory) -> None:
             raise DataError(f"{path}: estimate {name}: {field} holds NaN or inf")
 
 
-def _path(traj: Trajectory, frame: str, t_last: int) -> Path:
-    poses = tuple(
+def _path_indices(t_ns: np.ndarray, period_s: float | None) -> list[int]:
+    """Pose indices after which a path is written: the last one, plus one per period."""
+    n = t_ns.shape[0]
+    if n == 0:
+        return []
+    if period_s is None:
+        return [n - 1]
+    period_ns = max(1, round(period_s * 1e9))
+    ticks = (t_ns - t_ns[0]) // period_ns
+    firsts = np.flatnonzero(np.diff(ticks, prepend=-1) > 0)  # first pose of each new period
+    return sorted({*firsts.tolist(), n - 1})
+
+
+def _path_poses(traj: Trajectory, frame: str) -> tuple[Pose, ...]:
+    return tuple(
         Pose(header=Header(stamp_ns=int(t), frame_id=frame), position=p, quat_xyzw=q)
         for t, p, q in zip(np.asarray(traj.t_ns).tolist(), np.asarray(traj.xyz, dtype=np.float64),
                            np.asarray(traj.quat_xyzw, dtype=np.float64)))
-    return Path(header=Header(stamp_ns=t_last, frame_id=frame), poses=poses)

@@ -147,3 +147,19 @@ def test_bad_inputs(tmp_path: Path) -> None:
     with pytest.raises(DataError, match="state order"):
         write_result_mcap(tmp_path / "r.mcap", {"a": odd})
     assert list(tmp_path.iterdir()) == []
+
+
+def test_growing_path(tmp_path: Path) -> None:
+    n = 22  # 0 s .. 5.25 s every 0.25 s
+    traj = Trajectory(t_ns=np.arange(n, dtype=np.int64) * 250_000_000,
+                      xyz=np.arange(3 * n, dtype=np.float64).reshape(n, 3),
+                      quat_xyzw=np.tile([0.0, 0.0, 0.0, 1.0], (n, 1)))
+    write_result_mcap(tmp_path / "r.mcap", {"odom": traj}, path_period_s=1.0)
+    paths = [(t, m) for topic, t, m in messages_mcap(tmp_path / "r.mcap")
+             if topic == "/scanloc/odom/path"]
+    assert [len(m.poses) for _, m in paths] == [1, 5, 9, 13, 17, 21, 22]
+    assert [t for t, _ in paths] == [0, 10**9, 2 * 10**9, 3 * 10**9, 4 * 10**9, 5 * 10**9,
+                                     5_250_000_000]
+    assert paths[3][1].poses[-1].pose.position.x == traj.xyz[12, 0]
+    with pytest.raises(UsageError, match="path period must be > 0"):
+        write_result_mcap(tmp_path / "x.mcap", {"odom": traj}, path_period_s=0.0)
