@@ -149,8 +149,8 @@ def _depth(motion: RobotMotion, world: World, cam: KinectModel, stamps: np.ndarr
     P = np.hstack([K, np.zeros((3, 1))])
     for k, t in enumerate(stamps.tolist()):
         R_wc, p_wc = camera_pose(motion, float(_seconds(t)))
-        z_true, cos_inc = cam.true_depth(world, R_wc, p_wc)
-        depth = cam.measure(z_true, cos_inc, np.random.default_rng([seed, 2, k]))
+        z_true, cos_inc, surface = cam.true_depth(world, R_wc, p_wc)
+        depth = cam.measure(z_true, cos_inc, np.random.default_rng([seed, 2, k]), surface=surface)
         header = r.Header(t, CAMERA_FRAME)
         if as_points:
             xyz = cam.points(depth)
@@ -271,7 +271,7 @@ sample. /odom (nav_msgs/Odometry, odom -> base_link, 50 Hz): dead reckoning from
 4e-4). Depth: Kinect model at 10 Hz, 57 x 43 deg FOV (default 640x480, option depth_size),
 0.5-5 m; inverse-depth noise sigma 1.43e-3 1/m, i.e. sigma_z = 1.43e-3 z^2 (5.7 mm at 2 m);
 disparity quantised in steps of 2.5e-3 1/m (depth step 2.5e-3 z^2: 1 cm at 2 m); holes beyond
-80 deg incidence and at depth edges (jump > max(5 cm, 4 % z)); as /camera/depth/image_raw
+80 deg incidence and at depth edges between surfaces (jump > max(5 cm, 4 % z)); as /camera/depth/image_raw
 (16UC1 mm) + /camera/depth/camera_info, or (depth_as=points) organized /camera/depth/points.
 Map side file <stem>.map.ply: points drawn uniformly on every surface (1000 per m^2, option
 map_density_per_m2) with normals facing the visible side. First stamp 1700000000 s.

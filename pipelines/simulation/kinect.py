@@ -7,8 +7,8 @@ made in four steps:
    (true depth ``z`` along the optical axis);
 2. holes: no return outside ``[min_range_m, max_range_m]``, at grazing incidence
    (angle between ray and surface normal above ``max_incidence_deg``) and at depth
-   edges (a 4-neighbour's true depth differs by more than
-   ``max(edge_jump_m, edge_jump_rel * z)``, dilated by ``edge_hole_px``);
+   edges (a 4-neighbour on another surface has a true depth differing by more than
+   ``max(edge_jump_m, edge_jump_rel * z)``; both pixels, dilated to ``edge_hole_px``);
 3. random noise in inverse depth (disparity): ``q = 1/z + n``, ``n ~ N(0, sigma_q)``,
    which gives ``sigma_z ~= sigma_q * z**2`` (the quadratic growth measured by
    Khoshelham & Oude Elberink 2012, Sensors 12(2), their eq. 9: sigma_z = (m / f b) z**2 sigma_d);
@@ -70,18 +70,24 @@ class KinectModel:
         return np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones_like(u)], -1)
 
     def true_depth(self, world: World, R_world_cam: np.ndarray,
-                   p_world_cam: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Noise-free depth ``z`` ``(H, W)`` (inf if no surface) and ``cos`` of incidence ``(H, W)``."""
+                   p_world_cam: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Noise-free depth ``z`` ``(H, W)`` (inf if no surface), ``cos`` of incidence
+        ``(H, W)`` and the index of the hit quad ``(H, W)`` int (-1 if none)."""
         rays = self.pixel_rays().reshape(-1, 3)
         d_world = rays @ R_world_cam.T
         t, idx = world.raycast(p_world_cam, d_world)
         n = world.normals_of(idx)
         cos_inc = np.abs(np.einsum("ij,ij->i", n, d_world)) / np.linalg.norm(d_world, axis=1)
         shape = (self.height_px, self.width_px)
-        return t.reshape(shape), cos_inc.reshape(shape)
+        return t.reshape(shape), cos_inc.reshape(shape), idx.reshape(shape)
 
-    def holes(self, z: np.ndarray, cos_inc: np.ndarray) -> np.ndarray:
-        """``(H, W)`` bool: pixels without a return (range, grazing angle, depth edges)."""
+    def holes(self, z: np.ndarray, cos_inc: np.ndarray,
+              surface: np.ndarray | None = None) -> np.ndarray:
+        """``(H, W)`` bool: pixels without a return (range, grazing angle, depth edges).
+
+        With ``surface`` (quad index per pixel) an edge needs the two pixels on
+        different surfaces, so a slanted floor is never mistaken for an edge.
+        """
         bad = ~np.isfinite(z) | (z < self.min_range_m) | (z > self.max_range_m)
         bad |= cos_inc < np.cos(np.deg2rad(self.max_incidence_deg))
         zf = np.where(np.isfinite(z), z, 1e6)
@@ -90,6 +96,8 @@ class KinectModel:
             jump = np.abs(np.diff(zf, axis=axis))
             zmin = np.minimum(np.delete(zf, 0, axis), np.delete(zf, -1, axis))
             e = jump > np.maximum(self.edge_jump_m, self.edge_jump_rel * zmin)
+            if surface is not None:
+                e &= np.diff(surface, axis=axis) != 0
             # both sides of an edge lose the projected pattern (occlusion by the projector)
             pad_lo = [(0, 0), (0, 0)]
             pad_hi = [(0, 0), (0, 0)]
@@ -106,16 +114,18 @@ class KinectModel:
         return bad | edge
 
     def measure(self, z_true: np.ndarray, cos_inc: np.ndarray, rng: np.random.Generator | None,
-                *, noise: bool = True, quantise: bool = True, holes: bool = True) -> np.ndarray:
+                *, surface: np.ndarray | None = None, noise: bool = True,
+                quantise: bool = True, holes: bool = True) -> np.ndarray:
         """Measured depth ``(H, W)`` float32 metres, NaN for holes.
 
         Args:
             z_true: ``(H, W)`` true depth (inf where no surface).
             cos_inc: ``(H, W)`` cosine of the incidence angle.
+            surface: ``(H, W)`` quad index per pixel (see :meth:`holes`).
             rng: noise source (needed if ``noise``).
             noise / quantise / holes: switch the model steps off for tests.
         """
-        mask = self.holes(z_true, cos_inc) if holes else ~np.isfinite(z_true)
+        mask = self.holes(z_true, cos_inc, surface) if holes else ~np.isfinite(z_true)
         with np.errstate(divide="ignore"):
             q = 1.0 / z_true  # inverse depth ("disparity" up to the factor f b)
         if noise:

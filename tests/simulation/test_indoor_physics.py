@@ -95,8 +95,8 @@ def _box_scene() -> tuple[KinectModel, np.ndarray, np.ndarray, Box]:
 
 def test_noise_free_scan_of_box_lands_on_box_planes() -> None:
     cam, R_wc, p_wc, box, world = _box_scene()  # type: ignore[misc]
-    z, cos_inc = cam.true_depth(world, R_wc, p_wc)
-    depth = cam.measure(z, cos_inc, None, noise=False, quantise=False)
+    z, cos_inc, surface = cam.true_depth(world, R_wc, p_wc)
+    depth = cam.measure(z, cos_inc, None, surface=surface, noise=False, quantise=False)
     pts_w = cam.points(depth).reshape(-1, 3).astype(np.float64) @ R_wc.T + p_wc
     pts_w = pts_w[np.all(np.isfinite(pts_w), axis=1)]
     # analytic box: in its own frame (corner at origin, yaw 0.25) points on a face have one
@@ -131,8 +131,8 @@ def test_depth_noise_std_and_quantisation_step() -> None:
 
 def test_holes_at_range_grazing_and_edges() -> None:
     cam, R_wc, p_wc, box, world = _box_scene()  # type: ignore[misc]
-    z, cos_inc = cam.true_depth(world, R_wc, p_wc)
-    holes = cam.holes(z, cos_inc)
+    z, cos_inc, surface = cam.true_depth(world, R_wc, p_wc)
+    holes = cam.holes(z, cos_inc, surface)
     assert np.all(holes[z > 5.0]) and np.all(holes[cos_inc < np.cos(np.deg2rad(80))])
     jumps = np.abs(np.diff(np.where(np.isfinite(z), z, 1e6), axis=1)) > 0.3
     assert np.all(holes[:, 1:][jumps]) and np.all(holes[:, :-1][jumps])
