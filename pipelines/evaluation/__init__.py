@@ -18,7 +18,7 @@ from pipelines.evaluation.association import (
     NS_PER_S, Association, associate, estimate_time_offset,
 )
 from pipelines.evaluation.metrics import (
-    AXES, DELTA_UNITS, STAT_NAMES, ape, completeness, kitti_drift, nees, per_axis, rpe,
+    AXES, DELTA_UNITS, PERTURBATIONS, STAT_NAMES, ape, completeness, kitti_drift, nees, per_axis, rpe,
     statistics,
 )
 
@@ -45,6 +45,8 @@ class EvalConfig:
             ``None``: ten median estimate periods, at least twice ``max_dt_s``.
         nees_align: ``none`` (NEES in the raw frames) or ``rigid`` (after the rotation and
             translation part of the alignment; refused for ``sim3``).
+        nees_perturbation: ``decoupled`` or ``se3`` error convention of the covariances
+            (see :func:`pipelines.evaluation.metrics.pose_error_vector`).
     """
 
     align: str = "none"
@@ -56,6 +58,7 @@ class EvalConfig:
     delta_unit: str = "frames"
     gap_s: float | None = None
     nees_align: str = "none"
+    nees_perturbation: str = "decoupled"
 
     def check(self) -> None:
         """Raise :class:`UsageError` on inconsistent options."""
@@ -74,6 +77,8 @@ class EvalConfig:
         if self.nees_align == "rigid" and self.align == "sim3":
             raise UsageError("--nees-align rigid cannot use a sim3 alignment (scale changes "
                              "the covariance units)")
+        if self.nees_perturbation not in PERTURBATIONS:
+            raise UsageError(f"unknown --nees-perturbation {self.nees_perturbation!r}")
         if self.align_first is not None and self.align_first < 1:
             raise UsageError(f"--align-first must be at least 1, got {self.align_first}")
 
@@ -189,7 +194,7 @@ def evaluate(est: Trajectory, gt: Trajectory, config: EvalConfig, name: str = "e
                 raise UsageError("--nees-align rigid needs body-frame covariances, "
                                  f"{name} has {est.cov_frame!r}")
             nees_est = Alignment("rigid", alignment.R_gt_est, alignment.t_gt_est).apply(assoc.est)
-        nees_res = nees(nees_est, assoc.gt)
+        nees_res = nees(nees_est, assoc.gt, perturbation=config.nees_perturbation)
     return EvalResult(
         name=name, association=assoc, alignment=alignment, est_aligned=est_al,
         ape_trans_m=ape_t, ape_rot_deg=ape_r, rpe_pairs=pairs, rpe_trans_m=rpe_t,

@@ -281,11 +281,11 @@ def pose_error_vector(est: Trajectory, gt: Trajectory, perturbation: str = "deco
     return xi[:, _order_index(est.cov_order)]
 
 
-def nees(est: Trajectory, gt: Trajectory, confidence: float = 0.95) -> dict[str, object]:
+def nees(est: Trajectory, gt: Trajectory, confidence: float = 0.95,
+         perturbation: str = "decoupled") -> dict[str, object]:
     """Normalised estimation error squared of every pose and its average.
 
-    The error convention is :func:`pose_error_vector` with ``est.meta["perturbation"]``
-    (default ``decoupled``).
+    The error convention is :func:`pose_error_vector` with ``perturbation``.
 
     ``NEES_i = xi_i^T P_i^+ xi_i`` with ``d_i = rank(P_i)`` degrees of freedom (a
     rank-deficient covariance, e.g. an unobservable direction, is inverted on its range).
@@ -305,7 +305,7 @@ def nees(est: Trajectory, gt: Trajectory, confidence: float = 0.95) -> dict[str,
     P = np.asarray(est.cov, dtype=np.float64)
     if not np.all(np.isfinite(P)):
         raise DataError("covariances hold non-finite values")
-    xi = pose_error_vector(est, gt, est.meta.get("perturbation", "decoupled"))
+    xi = pose_error_vector(est, gt, perturbation)
     P = 0.5 * (P + np.swapaxes(P, 1, 2))
     lam, U = np.linalg.eigh(P)
     tol = np.maximum(lam[:, -1:], 0.0) * 1e-12

@@ -1,0 +1,304 @@
+"""``scanloc eval``: score estimates against ground truth, print, write JSON and plots."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import click
+import numpy as np
+
+from formats.errors import BoundViolation, DataError, UsageError
+from formats.records import Trajectory
+
+JSON_FORMAT = "scanloc.eval"
+JSON_VERSION = 1
+# metric prefixes whose values depend on the alignment
+ALIGNED_PREFIXES = ("ape_", "rpe_", "kitti_", "rms_", "final_")
+
+
+@dataclass(frozen=True, slots=True)
+class Estimate:
+    name: str
+    source: str
+    traj: Trajectory
+
+
+def _attach_covariances(traj: Trajectory, cov_path: Path) -> Trajectory:
+    from formats.covariance_io import read_covariances
+
+    t_ns, cov, meta = read_covariances(cov_path)
+    if len(t_ns) != len(traj) or not np.array_equal(t_ns, traj.t_ns):
+        raise DataError(f"{cov_path}: {len(t_ns)} covariance stamps do not match the "
+                        f"{len(traj)} trajectory stamps")
+    order = tuple(meta.get("state_order", traj.cov_order))
+    return replace(traj, cov=cov, cov_order=order, cov_frame=str(meta.get("frame", "body")))
+
+
+def _tum_estimate(path: Path) -> Estimate:
+    from formats.groundtruth import check_trajectory
+    from formats.tum import read_tum
+
+    traj = check_trajectory(read_tum(path), path)
+    name = path.stem.removeprefix("trajectory_")
+    for suffix in (".npz", ".csv"):
+        cov_path = path.with_name(f"covariance_{name}{suffix}")
+        if path.stem.startswith("trajectory_") and cov_path.is_file():
+            traj = _attach_covariances(traj, cov_path)
+            break
+    return Estimate(name, str(path), traj)
+
+
+def load_estimates(sources: tuple[str, ...]) -> list[Estimate]:
+    """Expand ESTIMATE arguments: output folders, TUM files and ``LOG:/topic``."""
+    from formats.groundtruth import is_log, read_log_trajectory, split_log_topic
+
+    out: list[Estimate] = []
+    for src in sources:
+        path_text, topic = split_log_topic(src)
+        path = Path(path_text)
+        if not path.exists():
+            raise UsageError(f"{path}: no such estimate file or folder")
+        if topic is not None or is_log(path):
+            if topic is None:
+                raise UsageError(f"{path}: a log estimate needs a topic: {path}:/topic")
+            out.append(Estimate(topic.strip("/").replace("/", "_"), src,
+                                read_log_trajectory(path, topic, role="odom")))
+        elif path.is_dir():
+            files = sorted(path.glob("trajectory_*.tum"))
+            if not files:
+                raise UsageError(f"{path}: no trajectory_*.tum in this folder")
+            out += [_tum_estimate(f) for f in files]
+        else:
+            out.append(_tum_estimate(path))
+    seen: dict[str, int] = {}
+    named = []
+    for e in out:  # unique names: a second "iekf" becomes "iekf#2"
+        seen[e.name] = seen.get(e.name, 0) + 1
+        named.append(e if seen[e.name] == 1 else replace(e, name=f"{e.name}#{seen[e.name]}"))
+    return named
+
+
+def parse_bounds(values: tuple[str, ...]) -> list[tuple[str, float]]:
+    """``("ape_trans_rmse=0.1",)`` -> ``[("ape_trans_rmse", 0.1)]``; bad input: usage error."""
+    from pipelines.evaluation import metric_names
+
+    known = set(metric_names())
+    bounds = []
+    for v in values:
+        name, sep, num = v.partition("=")
+        name = name.strip()
+        if not sep:
+            raise click.BadParameter(f"{v!r}: expected METRIC=VALUE", param_hint="--fail-above")
+        if name not in known:
+            raise click.BadParameter(f"unknown metric {name!r} (known: {', '.join(sorted(known))})",
+                                     param_hint="--fail-above")
+        try:
+            bound = float(num)
+        except ValueError:
+            raise click.BadParameter(f"{v!r}: {num!r} is not a number",
+                                     param_hint="--fail-above") from None
+        if not math.isfinite(bound):
+            raise click.BadParameter(f"{v!r}: bound must be finite", param_hint="--fail-above")
+        bounds.append((name, bound))
+    return bounds
+
+
+def _clean(value: object) -> object:
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
+
+
+def _fmt(value: object) -> str:
+    if value is None or (isinstance(value, float) and not math.isfinite(value)):
+        return "n/a"
+    if isinstance(value, int):
+        return str(value)
+    return f"{value:.4g}"
+
+
+TABLE_ROWS = (
+    ("ape_trans_rmse", "APE trans rmse [m]"), ("ape_trans_mean", "APE trans mean [m]"),
+    ("ape_trans_median", "APE trans median [m]"), ("ape_trans_std", "APE trans std [m]"),
+    ("ape_trans_min", "APE trans min [m]"), ("ape_trans_max", "APE trans max [m]"),
+    ("ape_rot_rmse", "APE rot rmse [deg]"), ("ape_rot_mean", "APE rot mean [deg]"),
+    ("ape_rot_max", "APE rot max [deg]"),
+    ("rpe_trans_rmse", "RPE trans rmse [m]"), ("rpe_trans_mean", "RPE trans mean [m]"),
+    ("rpe_trans_median", "RPE trans median [m]"), ("rpe_trans_max", "RPE trans max [m]"),
+    ("rpe_rot_rmse", "RPE rot rmse [deg]"), ("rpe_rot_mean", "RPE rot mean [deg]"),
+    ("rpe_rot_max", "RPE rot max [deg]"),
+    ("kitti_trans_pct", "KITTI drift trans [%]"), ("kitti_rot_deg_per_m", "KITTI drift rot [deg/m]"),
+    ("rms_roll_deg", "RMS roll [deg]"), ("rms_pitch_deg", "RMS pitch [deg]"),
+    ("rms_yaw_deg", "RMS yaw [deg]"), ("rms_x_m", "RMS x [m]"), ("rms_y_m", "RMS y [m]"),
+    ("rms_z_m", "RMS z [m]"),
+    ("final_yaw_deg", "final yaw [deg]"), ("final_x_m", "final x [m]"),
+    ("final_y_m", "final y [m]"), ("final_z_m", "final z [m]"),
+    ("completeness", "completeness [-]"), ("poses", "poses associated"),
+    ("time_offset_s", "time offset [s]"),
+    ("anees", "ANEES [-]"), ("anees_lo", "ANEES 95% lo"), ("anees_hi", "ANEES 95% hi"),
+    ("nees_inside_3sigma", "inside 3σ [-]"),
+)
+
+
+def format_table(results: list, metrics: list[dict], nees_label: str) -> str:
+    """Terminal table: one column per estimate, the alignment next to each aligned row."""
+    names = [r.name for r in results]
+    labels = {r.alignment.label for r in results}
+    align = labels.pop() if len(labels) == 1 else "see JSON"
+    rows = []
+    for key, label in TABLE_ROWS:
+        if key.startswith(("anees", "nees")) and all(key not in m for m in metrics):
+            continue
+        tag = f"  (align {align})" if key.startswith(ALIGNED_PREFIXES) else ""
+        if key.startswith(("anees", "nees")):
+            tag = f"  (align {nees_label})"
+        rows.append([label + tag] + [_fmt(m.get(key)) for m in metrics])
+    width0 = max(len(r[0]) for r in rows + [["metric"]])
+    widths = [max(len(n), max(len(r[i + 1]) for r in rows)) for i, n in enumerate(names)]
+    head = "metric".ljust(width0) + "".join("  " + n.rjust(w) for n, w in zip(names, widths))
+    lines = [head, "-" * len(head)]
+    for r in rows:
+        lines.append(r[0].ljust(width0) + "".join("  " + v.rjust(w)
+                                                   for v, w in zip(r[1:], widths)))
+    return "\n".join(lines)
+
+
+def _violations(results: list, metrics: list[dict], bounds: list[tuple[str, float]]) -> list[str]:
+    lines = []
+    for r, m in zip(results, metrics):
+        for name, bound in bounds:
+            value = m.get(name)
+            tag = f" (align {r.alignment.label})" if name.startswith(ALIGNED_PREFIXES) else ""
+            if value is None or (isinstance(value, float) and not math.isfinite(value)):
+                lines.append(f"{r.name}: {name} not computed{tag}, bound {bound:g}")
+            elif value > bound:
+                lines.append(f"{r.name}: {name} = {value:.6g} > {bound:g}{tag}")
+    return lines
+
+
+def _series(r: object) -> object:
+    from formats.plots.eval_plots import EvalSeries
+
+    off = r.association.offset_ns
+    est = replace(r.est_aligned, t_ns=r.est_aligned.t_ns + off)
+    gt = replace(r.association.gt, t_ns=r.association.gt.t_ns + off)
+    n = r.nees
+    per_pose_bounds = None
+    if n is not None:
+        from scipy.stats import chi2
+
+        d = float(n["mean_dof"])
+        per_pose_bounds = (float(chi2.ppf(0.025, d)), float(chi2.ppf(0.975, d)))
+    return EvalSeries(
+        name=r.name, align_label=r.alignment.label, est=est, gt=gt,
+        ape_trans_m=r.ape_trans_m, ape_rot_deg=r.ape_rot_deg, rpe_trans_m=r.rpe_trans_m,
+        rpe_rot_deg=r.rpe_rot_deg, xi=None if n is None else n["xi"],
+        sigma=None if n is None else n["sigma"], xi_names=tuple(r.est_aligned.cov_order),
+        nees=None if n is None else n["nees"], nees_bounds=per_pose_bounds)
+
+
+@click.command("eval")
+@click.argument("estimates", nargs=-1, required=True)
+@click.option("--gt", "gt_source", required=True,
+              help="Ground truth: TUM, KITTI, EuRoC, Motive CSV, LOG:/topic or a log.")
+@click.option("--gt-topic", help="Ground-truth topic when --gt is a log.")
+@click.option("--gt-format", type=click.Choice(["tum", "kitti", "euroc", "motive", "log"]),
+              help="Force the ground-truth format (default: detected from content).")
+@click.option("--gt-times", type=click.Path(exists=True, dir_okay=False, path_type=Path),
+              help="KITTI times file (seconds, one per line).")
+@click.option("--gt-rate", type=float, help="KITTI pose rate [Hz] when there is no times file.")
+@click.option("--gt-body", help="Motive rigid body name (when the take has several).")
+@click.option("--gt-start", type=float, default=0.0, show_default=True,
+              help="Seconds added to Motive / KITTI stamps (they start at 0).")
+@click.option("--gt-y-up", is_flag=True, help="Motive take is Y-up: convert to Z-up.")
+@click.option("--gt-child-frame", help="Child frame to keep from a TF ground-truth topic.")
+@click.option("--align", type=click.Choice(["none", "origin", "se3", "sim3", "se2", "yaw"]),
+              default="none", show_default=True, help="Alignment before absolute errors.")
+@click.option("--align-first", type=click.IntRange(min=1),
+              help="Fit the alignment on the first N associated poses only.")
+@click.option("--max-dt", type=float, default=0.02, show_default=True,
+              help="Association tolerance [s] to the ground-truth samples around a stamp.")
+@click.option("--t-offset", type=float, default=None,
+              help="Clock offset [s]: ground-truth time = estimate time + offset.")
+@click.option("--estimate-offset", is_flag=True, help="Estimate the clock offset from motion.")
+@click.option("--delta", type=float, default=1.0, show_default=True, help="RPE step.")
+@click.option("--delta-unit", type=click.Choice(["frames", "m", "s"]), default="frames",
+              show_default=True, help="Unit of --delta.")
+@click.option("--nees-align", type=click.Choice(["none", "rigid"]), default="none",
+              show_default=True,
+              help="NEES in the raw frames, or after the rigid part of the alignment.")
+@click.option("--nees-perturbation", type=click.Choice(["decoupled", "se3"]),
+              default="decoupled", show_default=True,
+              help="Error convention of the estimate covariances.")
+@click.option("--plot", "plot_dir", type=click.Path(file_okay=False, path_type=Path),
+              help="Write PNG and PDF figures into this folder.")
+@click.option("--json", "json_path", type=click.Path(dir_okay=False, path_type=Path),
+              help="Write every number to this JSON file.")
+@click.option("--fail-above", multiple=True, metavar="METRIC=VALUE",
+              help="Exit 4 when METRIC (a JSON metrics key) exceeds VALUE for any estimate.")
+def evaluate(estimates: tuple[str, ...], gt_source: str, gt_topic: str | None,
+             gt_format: str | None, gt_times: Path | None, gt_rate: float | None,
+             gt_body: str | None, gt_start: float, gt_y_up: bool, gt_child_frame: str | None,
+             align: str, align_first: int | None, max_dt: float, t_offset: float | None,
+             estimate_offset: bool, delta: float, delta_unit: str, nees_align: str,
+             nees_perturbation: str, plot_dir: Path | None, json_path: Path | None,
+             fail_above: tuple[str, ...]) -> None:
+    """Evaluate ESTIMATE... (output folders, TUM files, LOG:/topic) against --gt.
+
+    \b
+    Exit codes: 0 ok, 2 usage error, 3 bad data, 4 a --fail-above bound violated.
+    """
+    from formats.groundtruth import read_ground_truth
+    from formats.jsonio import write_json
+    from pipelines.evaluation import EvalConfig
+    from pipelines.evaluation import evaluate as run_eval
+
+    if t_offset is not None and estimate_offset:
+        raise click.UsageError("--t-offset and --estimate-offset exclude each other")
+    bounds = parse_bounds(fail_above)
+    config = EvalConfig(
+        align=align, align_first=align_first, max_dt_s=max_dt,
+        offset_ns=int(round((t_offset or 0.0) * 1e9)), estimate_offset=estimate_offset,
+        delta=delta, delta_unit=delta_unit, nees_align=nees_align,
+        nees_perturbation=nees_perturbation)
+    config.check()
+    gt = read_ground_truth(gt_source, topic=gt_topic, fmt=gt_format, times=gt_times,
+                           rate_hz=gt_rate, body=gt_body, start_ns=int(round(gt_start * 1e9)),
+                           y_up=gt_y_up, child_frame=gt_child_frame)
+    ests = load_estimates(estimates)
+    results = [run_eval(e.traj, gt, config, name=e.name) for e in ests]
+    metrics = [r.metrics() for r in results]
+    nees_label = "none" if nees_align == "none" else f"rigid part of {align}"
+    click.echo(format_table(results, metrics, nees_label))
+    if json_path is not None:
+        doc = {
+            "format": JSON_FORMAT, "version": JSON_VERSION,
+            "ground_truth": {"source": gt_source, "poses": len(gt), "frame_id": gt.frame_id,
+                             "t_start_ns": int(gt.t_ns[0]), "t_end_ns": int(gt.t_ns[-1])},
+            "config": {"align": align, "align_first": align_first, "max_dt_s": max_dt,
+                       "t_offset_s": t_offset, "estimate_offset": estimate_offset,
+                       "delta": delta, "delta_unit": delta_unit, "nees_align": nees_align,
+                       "nees_perturbation": nees_perturbation},
+            "estimates": [{
+                "name": r.name, "source": e.source,
+                "alignment": {"kind": r.alignment.kind, "label": r.alignment.label,
+                              "R_gt_est": r.alignment.R_gt_est.tolist(),
+                              "t_gt_est_m": r.alignment.t_gt_est.tolist(),
+                              "scale": r.alignment.scale, "n_used": r.alignment.n_used},
+                "metrics": {k: _clean(v) for k, v in m.items()},
+                "nees_3sigma_per_axis": (None if r.nees is None
+                                         else r.nees["inside_3sigma_axis"]),
+            } for r, e, m in zip(results, ests, metrics)],
+            "bounds": [{"metric": n, "value": b} for n, b in bounds],
+        }
+        write_json(json_path, doc)
+    if plot_dir is not None:
+        from formats.plots.eval_plots import plot_evaluation
+
+        unit = {"frames": "frame", "m": "m", "s": "s"}[delta_unit]
+        plot_evaluation(plot_dir, gt, [_series(r) for r in results], f"{delta:g} {unit}")
+    violated = _violations(results, metrics, bounds)
+    if violated:
+        raise BoundViolation(f"{len(violated)} bound(s) violated:\n  " + "\n  ".join(violated))
