@@ -212,17 +212,24 @@ class LogWriter:
             layout: optional :class:`formats.encode.CloudLayout` / ``ImageLayout``
                 (endianness, padded ``point_step`` / ``row_step`` / ``step``).
         """
+        msgtype, values = encode_record(record, layout)
+        self.write_fields(topic, msgtype, values,
+                          default_log_ns(record) if t_ns is None else t_ns)
+
+    def write_fields(self, topic: str, msgtype: str, values: dict[str, Any], t_ns: int) -> None:
+        """Append a message given as nested field dicts (any type the typestore knows).
+
+        For message types without a record, and for deliberately malformed messages
+        in tests (e.g. a ``PointCloud2`` whose sizes disagree with its data).
+        """
         if self._backend is None:
             raise RuntimeError("LogWriter.write() outside of its with-block")
-        msgtype, values = encode_record(record, layout)
         known = self._msgtypes.get(topic)
         if known is None:
             self._backend.add_topic(topic, msgtype)
             self._msgtypes[topic] = msgtype
         elif known != msgtype:
             raise ValueError(f"{self.path}: topic {topic} holds {known}, cannot write {msgtype}")
-        if t_ns is None:
-            t_ns = default_log_ns(record)
         message = build_message(self._store, msgtype, values)
         self._backend.write(topic, msgtype, message, int(t_ns))
 

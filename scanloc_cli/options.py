@@ -1,0 +1,49 @@
+"""Click options shared by every command that reads a log (``run``, ``info``, ``eval``)."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any, TypeVar
+
+import click
+
+F = TypeVar("F", bound=Callable[..., Any])
+
+
+def parse_topic_overrides(ctx: click.Context | None, param: click.Parameter | None,
+                          values: tuple[str, ...]) -> dict[str, str]:
+    """``("odom=/wheel/odom", ...)`` -> ``{"odom": "/wheel/odom"}``; bad syntax -> BadParameter."""
+    out: dict[str, str] = {}
+    for item in values:
+        role, sep, topic = item.partition("=")
+        role, topic = role.strip(), topic.strip()
+        if not sep or not role or not topic:
+            raise click.BadParameter(f"{item!r}: expected ROLE=/topic", ctx=ctx, param=param)
+        if role in out and out[role] != topic:
+            raise click.BadParameter(f"role {role!r} given twice ({out[role]}, {topic})",
+                                     ctx=ctx, param=param)
+        out[role] = topic
+    return out
+
+
+def log_options(fn: F) -> F:
+    """Add ``--topic ROLE=/name`` (repeatable), ``--time-source`` and ``--skip-bad``."""
+    fn = click.option("--skip-bad", is_flag=True,
+                      help="Skip and count undecodable or invalid messages instead of failing.")(fn)
+    fn = click.option("--time-source", type=click.Choice(["header", "log"]), default="header",
+                      show_default=True,
+                      help="Message time: header stamps (zero stamps fall back to log "
+                           "time) or the log's receive time.")(fn)
+    fn = click.option("--topic", "topic_overrides", multiple=True, metavar="ROLE=/name",
+                      callback=parse_topic_overrides,
+                      help="Use this topic for a role (repeatable), e.g. --topic odom=/odom.")(fn)
+    return fn
+
+
+def open_log_kwargs(params: dict[str, Any]) -> dict[str, Any]:
+    """Keyword arguments for :func:`formats.logreader.open_log` from a command's params."""
+    return {
+        "topic_overrides": dict(params.get("topic_overrides") or {}),
+        "time_source": params.get("time_source", "header"),
+        "skip_bad": bool(params.get("skip_bad", False)),
+    }
