@@ -1,0 +1,47 @@
+"""Every committed sample log is exactly what scripts/make_sample_logs.py regenerates.
+
+Regenerating all Kinect logs takes about 10 s on one core (ray casting 160x120 frames).
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import sys
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[2]
+SPEC = importlib.util.spec_from_file_location("make_sample_logs", REPO / "scripts" /
+                                              "make_sample_logs.py")
+assert SPEC is not None and SPEC.loader is not None
+script = importlib.util.module_from_spec(SPEC)
+sys.modules["make_sample_logs"] = script  # dataclasses look their module up there
+SPEC.loader.exec_module(script)
+
+
+def _files(path: Path) -> dict[str, bytes]:
+    if path.is_dir():
+        return {str(p.relative_to(path)): p.read_bytes() for p in sorted(path.rglob("*"))
+                if p.is_file()}
+    return {path.name: path.read_bytes()}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("entry", [e for e in script.LOGS if e.scenario.startswith("kinect")],
+                         ids=lambda e: e.file)
+def test_sample_log_regenerates_identically(tmp_path: Path, entry: object) -> None:
+    committed = REPO / "sample_logs" / entry.file  # type: ignore[attr-defined]
+    assert committed.exists(), f"{committed.name} missing: run scripts/make_sample_logs.py"
+    paths = script.generate(entry, tmp_path)
+    for path in paths:
+        assert _files(path) == _files(REPO / "sample_logs" / path.name), path.name
+
+
+def test_sample_logs_stay_small() -> None:
+    kinect = [REPO / "sample_logs" / e.file for e in script.LOGS if e.scenario.startswith("kinect")]
+    everything = [p for p in (REPO / "sample_logs").rglob("*") if p.is_file()]
+    kinect_bytes = sum(sum(len(b) for b in _files(p).values()) for p in kinect)
+    kinect_bytes += sum(p.stat().st_size for p in (REPO / "sample_logs").glob("kinect-*.map.ply"))
+    assert kinect_bytes <= 12e6
+    assert sum(p.stat().st_size for p in everything) <= 25e6
