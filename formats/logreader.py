@@ -29,6 +29,7 @@ from types import TracebackType
 from typing import Any, Literal
 
 import yaml
+import zstandard
 from mcap.data_stream import ReadDataStream
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
@@ -50,10 +51,11 @@ MCAP_MAGIC = b"\x89MCAP0\r\n"
 ROS1_MAGIC = b"#ROSBAG V2.0\n"
 SQLITE_MAGIC = b"SQLite format 3\x00"
 
-# what a corrupt or truncated container raises while being read (libraries differ)
-CONTAINER_ERRORS: tuple[type[BaseException], ...] = (
+# what a corrupt or truncated container raises while being read (libraries differ; rosbags
+# asserts on inconsistent ROS 1 chunk records)
+CONTAINER_ERRORS: tuple[type[BaseException], ...] = (AssertionError,
     McapError, Bag1ReaderError, Bag2ReaderError, AnyReaderError, sqlite3.Error, EOFError,
-    OSError, struct.error, ValueError, RuntimeError, KeyError, IndexError,
+    OSError, struct.error, ValueError, RuntimeError, KeyError, IndexError, zstandard.ZstdError,
 )
 # what deserialising one message's bytes raises
 PAYLOAD_ERRORS: tuple[type[BaseException], ...] = (
@@ -140,7 +142,7 @@ class _McapBackend:
         self.path = path
         self._file = path.open("rb")
         try:
-            self._reader = make_reader(self._file)
+            self._reader = make_reader(self._file, validate_crcs=True)
             self._summary = self._reader.get_summary()
         except CONTAINER_ERRORS as err:
             self._file.close()

@@ -1,0 +1,166 @@
+"""Bad input: each gets the right exception class and a message naming file, topic, index."""
+
+from __future__ import annotations
+
+import re
+
+import numpy as np
+import pytest
+
+from mcap.reader import make_reader
+
+from formats import records as r
+from formats.encode import encode_pointcloud
+from formats.errors import LogFormatError, UsageError
+from formats.logreader import open_log
+from formats.logwriter import LogWriter
+
+
+def _pose(t_ns: int, x: float = 0.0) -> r.Pose:
+    return r.Pose(r.Header(t_ns, "world"), np.array([x, 0.0, 0.0]), np.array([0, 0, 0, 1.0]))
+
+
+def _poses(path, fmt="mcap", n=400, **kw):
+    with LogWriter(path, fmt, **kw) as w:
+        for i in range(n):
+            w.write("/mocap/pose", _pose(1_000 + i, float(i)))
+            w.write("/filler", r.CompressedImage(r.Header(1_000 + i), "raw",
+                                                 f"frame {i} ".encode() * 800))
+    return path
+
+
+def _read_all(path, **kw):
+    with open_log(path, **kw) as log:
+        return list(log.messages({"ground_truth": "/mocap/pose"})), log
+
+
+def test_missing_path(tmp_path):
+    with pytest.raises(UsageError, match=re.escape(f"{tmp_path / 'nope.bag'}: no such file")):
+        open_log(tmp_path / "nope.bag")
+
+
+def test_unknown_format_text_file(tmp_path):
+    p = tmp_path / "notes.mcap"
+    p.write_text("hello\n")
+    with pytest.raises(UsageError, match="unknown log format"):
+        open_log(p)
+    (tmp_path / "folder").mkdir()
+    with pytest.raises(UsageError, match="without metadata.yaml"):
+        open_log(tmp_path / "folder")
+
+
+@pytest.mark.parametrize("fmt,name", [("mcap", "t.mcap"), ("ros1", "t.bag")])
+def test_truncated(tmp_path, fmt, name):
+    p = _poses(tmp_path / name, fmt)
+    data = p.read_bytes()
+    p.write_bytes(data[: len(data) // 2])
+    with pytest.raises(LogFormatError, match=re.escape(str(p))) as exc:
+        _read_all(p)
+    assert exc.value.exit_code == 3
+    assert "\n" not in str(exc.value)
+
+
+def _chunk_middle(p) -> int:
+    """Byte offset in the middle of the second MCAP chunk."""
+    with p.open("rb") as f:
+        chunks = sorted(make_reader(f).get_summary().chunk_indexes,
+                        key=lambda c: c.chunk_start_offset)
+    c = chunks[1]
+    return c.chunk_start_offset + c.chunk_length // 2
+
+
+@pytest.mark.parametrize("fmt,name", [("mcap", "c.mcap"), ("ros1", "c.bag")])
+def test_corrupt_chunk(tmp_path, fmt, name):
+    p = _poses(tmp_path / name, fmt)
+    data = bytearray(p.read_bytes())
+    mid = _chunk_middle(p) if fmt == "mcap" else len(data) // 3
+    data[mid: mid + 64] = bytes(64)  # zero bytes inside a compressed chunk
+    p.write_bytes(bytes(data))
+    with pytest.raises(LogFormatError, match=re.escape(str(p))):
+        _read_all(p)
+
+
+def test_corrupt_chunk_with_skip_bad_stops_and_records(tmp_path):
+    p = _poses(tmp_path / "c.mcap", "mcap")
+    data = bytearray(p.read_bytes())
+    mid = _chunk_middle(p)  # the first chunk stays readable
+    data[mid: mid + 64] = bytes(64)
+    p.write_bytes(bytes(data))
+    got, log = _read_all(p, skip_bad=True)
+    assert log.read_error is not None and "unreadable MCAP region" in log.read_error
+    assert 0 < len(got) < 400
+    assert log.stats["/mocap/pose"].used == len(got)
+
+
+def test_unknown_type_on_requested_topic(tmp_path):
+    p = tmp_path / "u.mcap"
+    with LogWriter(p, "mcap") as w:
+        w.write_fields("/chatter", "std_msgs/msg/String", {"data": "hi"}, 5)
+        w.write("/mocap/pose", _pose(5))
+    with open_log(p) as log:
+        with pytest.raises(LogFormatError, match=re.escape(
+                f"{p}: topic /chatter: message type std_msgs/msg/String is not supported")):
+            log.messages({"x": "/chatter"})
+        assert len(list(log.messages({"ground_truth": "/mocap/pose"}))) == 1  # ignored otherwise
+
+
+def _bad_cloud_log(path, width):
+    cloud = r.PointCloud(r.Header(7, "cam"), 1, 4, {k: np.ones(4, np.float32) for k in "xyz"},
+                         True)
+    with LogWriter(path, "ros1") as w:
+        w.write("/pts", cloud)
+        fields = encode_pointcloud(cloud)
+        fields["width"] = width  # row_step stays 48: data matches, width does not
+        w.write_fields("/pts", "sensor_msgs/msg/PointCloud2", fields, 8)
+    return path
+
+
+@pytest.mark.parametrize("width", [5, 2**31])
+def test_cloud_size_disagrees_with_data(tmp_path, width):
+    p = _bad_cloud_log(tmp_path / "pc.bag", width)
+    with open_log(p) as log:
+        with pytest.raises(LogFormatError, match=re.escape(
+                f"{p}: topic /pts message #1: PointCloud2 row_step 48 < width*point_step = "
+                f"{width}*12")):
+            list(log.messages({"depth_points": "/pts"}))
+
+
+def test_cloud_data_shorter_than_declared(tmp_path):
+    cloud = r.PointCloud(r.Header(7, "cam"), 2, 3, {k: np.ones((2, 3), np.float32)
+                                                    for k in "xyz"}, True)
+    fields = encode_pointcloud(cloud)
+    fields["data"] = fields["data"][:-5]
+    p = tmp_path / "short.mcap"
+    with LogWriter(p, "mcap") as w:
+        w.write_fields("/pts", "sensor_msgs/msg/PointCloud2", fields, 8)
+    with open_log(p) as log, pytest.raises(LogFormatError, match=re.escape(
+            "topic /pts message #0: PointCloud2 declares height*row_step = 2*36 = 72 bytes, "
+            "data has 67")):
+        list(log.messages({"depth_points": "/pts"}))
+
+
+def test_nan_pose_is_an_error_and_skip_bad_counts_it(tmp_path):
+    p = tmp_path / "nan.bag"
+    with LogWriter(p, "ros1") as w:
+        for i in range(4):
+            w.write("/mocap/pose", _pose(10 + i, float("nan") if i == 2 else 1.0))
+    with pytest.raises(LogFormatError, match=re.escape(
+            f"{p}: topic /mocap/pose message #2: PoseStamped position holds NaN/inf")):
+        _read_all(p)
+    got, log = _read_all(p, skip_bad=True)
+    assert [m.index for m in got] == [0, 1, 3]
+    assert log.stats["/mocap/pose"].as_dict() == {"read": 4, "used": 3, "duplicates": 0,
+                                                  "out_of_order": 0, "bad": 1, "zero_stamp": 0}
+
+
+def test_bad_cloud_skipped_with_skip_bad(tmp_path):
+    p = _bad_cloud_log(tmp_path / "pc.bag", 2**31)
+    with open_log(p, skip_bad=True) as log:
+        assert [m.index for m in log.messages({"depth_points": "/pts"})] == [0]
+        assert log.stats["/pts"].bad == 1
+
+
+def test_bad_options(tmp_path):
+    p = _poses(tmp_path / "o.mcap", n=1)
+    with pytest.raises(UsageError, match="time source"):
+        open_log(p, time_source="wall")
