@@ -28,7 +28,9 @@ def _files(path: Path) -> dict[str, bytes]:
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("entry", [e for e in script.LOGS if e.scenario.startswith("kinect")],
+@pytest.mark.parametrize("entry", [e for e in script.LOGS
+                                   if e.scenario.startswith("kinect")
+                                   or (REPO / "sample_logs" / e.file).exists()],
                          ids=lambda e: e.file)
 def test_sample_log_regenerates_identically(tmp_path: Path, entry: object) -> None:
     committed = REPO / "sample_logs" / entry.file  # type: ignore[attr-defined]
