@@ -19,6 +19,7 @@ import numpy as np
 from formats.records import Header, Imu, Odometry, Pose
 
 NS_PER_S = 1_000_000_000
+START_NS = 1_700_000_000 * NS_PER_S  # 2023-11-14T22:13:20Z, first stamp of the planar scenarios
 Message = tuple[str, int, Any]
 
 

@@ -33,6 +33,7 @@ from formats.records import Header, JointState, LaserScan, TFMessage, Transform
 from pipelines.simulation.base import Scenario, SimulatedLog, register
 from pipelines.simulation.imu import (
     NS_PER_S,
+    START_NS,
     Message,
     PlanarOdometry,
     merge_streams,
@@ -41,9 +42,6 @@ from pipelines.simulation.imu import (
     sample_times_ns,
 )
 from pipelines.simulation.kinematics import DiffDrive, Segment
-
-START_NS = 1_700_000_000 * NS_PER_S  # 2023-11-14T22:13:20Z, the log's first stamp
-
 
 @dataclass(frozen=True)
 class LaserSpec:

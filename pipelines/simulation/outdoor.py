@@ -1,0 +1,414 @@
+"""Scenario ``outdoor-gps``: a smooth closed loop driven twice at a real place (seed 001).
+
+World: the ENU frame ``world`` (X east, Y north, Z up) tangent to WGS-84 at the robot's
+initial position, by default 50.8466 N, 4.3528 E, 60 m (Brussels). Textured landmark
+billboards stand beside the road at known 3-D positions.
+
+Path: heading psi(s) = u + b1 sin 2u + b2 sin 4u with u = 2 pi s / L; any such curve
+closes (its Fourier components e^{i(1+2n)u} never include u^0), and with b1 = 0.25,
+b2 = 0.05 it is a convex rounded rectangle. Speed: from rest to V in T_a with a
+smoothstep profile, then constant. Planar (roll = pitch = 0), base_link on the plane.
+
+Sensors (all documented in ``docs/simulate-outdoor-laser.md``): ``/gps/fix`` NavSatFix
+with white noise plus a first-order Gauss-Markov bias and an outage without messages;
+``/imu/data`` gyro and specific force with white noise and bias random walk;
+``/wheel_encoders`` cumulative counts with slip and quantisation, ``/odom`` from them;
+``/camera/image_raw/compressed`` JPEG + ``/camera/camera_info``; ``/mocap/pose`` truth.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterator
+from dataclasses import dataclass, field, fields
+from typing import Any
+
+import numpy as np
+
+from formats.errors import UsageError
+from formats.records import CompressedImage, Header, JointState, NavSatFix, TFMessage, Transform
+from pipelines.geodesy import LocalTangentPlane, normal_gravity_ms2
+from pipelines.simulation.base import Scenario, SimulatedLog, register
+from pipelines.simulation.camera import (
+    R_BASE_OPTICAL,
+    Patch,
+    PinholeCamera,
+    encode_jpeg,
+    random_texture,
+    render,
+)
+from pipelines.simulation.imu import (
+    NS_PER_S,
+    START_NS,
+    ImuErrors,
+    ImuNoise,
+    Message,
+    PlanarOdometry,
+    chunked,
+    imu_record,
+    merge_streams,
+    pose_records,
+    quat_from_yaw,
+    sample_times_ns,
+)
+
+@dataclass(frozen=True)
+class OutdoorConfig:
+    """Every parameter of ``outdoor-gps``; each is an option of :func:`make`.
+
+    Units are in the names; GPS sigmas are per ENU axis ``(east, north, up)``.
+    """
+
+    lat0_deg: float = 50.8466
+    lon0_deg: float = 4.3528
+    alt0_m: float = 60.0
+    loop_length_m: float = 300.0
+    shape_b1: float = 0.25
+    shape_b2: float = 0.05
+    speed_mps: float = 2.5
+    accel_time_s: float = 4.0
+    laps: float = 2.0
+    # GPS
+    gps_rate_hz: float = 5.0
+    gps_sigma_m: tuple[float, float, float] = (1.0, 1.0, 1.5)
+    gps_bias_sigma_m: tuple[float, float, float] = (1.5, 1.5, 3.0)
+    gps_bias_tau_s: float = 100.0
+    gps_outage_start_s: float = 90.0
+    gps_outage_s: float = 30.0
+    # IMU
+    imu_rate_hz: float = 100.0
+    imu_noise: ImuNoise = field(default_factory=ImuNoise)
+    # wheels
+    encoder_rate_hz: float = 50.0
+    encoder_counts_per_m: float = 3260.0
+    track_width_m: float = 0.60
+    wheel_slip_std: float = 0.01
+    wheel_scale_std: float = 0.0005
+    odom_sigma_v_mps: float = 0.02
+    odom_sigma_w_rads: float = 0.02
+    # camera
+    camera_rate_hz: float = 10.0
+    camera_width: int = 320
+    camera_height: int = 240
+    camera_hfov_deg: float = 60.0
+    camera_xyz_m: tuple[float, float, float] = (0.40, 0.0, 1.20)
+    jpeg_quality: int = 80
+    landmark_spacing_m: float = 6.0
+    landmark_offset_m: tuple[float, float] = (4.0, 7.0)
+    landmark_size_m: tuple[float, float] = (2.5, 4.0)
+    landmark_yaw_deg: float = 40.0
+    # truth
+    mocap_rate_hz: float = 50.0
+    noise: bool = True
+
+    @property
+    def camera(self) -> PinholeCamera:
+        return PinholeCamera.with_hfov(self.camera_width, self.camera_height, self.camera_hfov_deg)
+
+
+class LoopPath:
+    """Closed planar path by arc length and its speed profile in time."""
+
+    def __init__(self, cfg: OutdoorConfig, step_m: float = 0.25) -> None:
+        self.cfg = cfg
+        self.L = cfg.loop_length_m
+        n = int(math.ceil(self.L / step_m))
+        self.s_knots = np.linspace(0.0, self.L, n + 1)
+        h = self.L / n
+        # cumulative 5-point Gauss-Legendre over each knot interval: ~1e-12 m
+        g, wts = np.polynomial.legendre.leggauss(5)
+        mids = self.s_knots[:-1, None] + 0.5 * h * (g[None] + 1.0)
+        psi = self.heading(mids)
+        inc = 0.5 * h * np.stack([np.cos(psi) @ wts, np.sin(psi) @ wts], axis=-1)
+        self.xy_knots = np.vstack([[0.0, 0.0], np.cumsum(inc, axis=0)])
+
+    def heading(self, s: np.ndarray) -> np.ndarray:
+        u = 2.0 * np.pi * np.asarray(s) / self.L
+        return u + self.cfg.shape_b1 * np.sin(2 * u) + self.cfg.shape_b2 * np.sin(4 * u)
+
+    def curvature(self, s: np.ndarray) -> np.ndarray:
+        u = 2.0 * np.pi * np.asarray(s) / self.L
+        b1, b2 = self.cfg.shape_b1, self.cfg.shape_b2
+        return (2.0 * np.pi / self.L) * (1.0 + 2 * b1 * np.cos(2 * u) + 4 * b2 * np.cos(4 * u))
+
+    def xy(self, s: np.ndarray) -> np.ndarray:
+        """``(N, 2)`` position at arc length ``s`` (cubic Hermite on exact tangents)."""
+        s = np.mod(np.asarray(s, dtype=float), self.L)
+        h = self.s_knots[1] - self.s_knots[0]
+        k = np.clip((s / h).astype(int), 0, len(self.s_knots) - 2)
+        t = ((s - self.s_knots[k]) / h)[:, None]
+        p0, p1 = self.xy_knots[k], self.xy_knots[k + 1]
+        a0, a1 = self.heading(self.s_knots[k]), self.heading(self.s_knots[k + 1])
+        m0 = h * np.column_stack([np.cos(a0), np.sin(a0)])
+        m1 = h * np.column_stack([np.cos(a1), np.sin(a1)])
+        t2, t3 = t * t, t * t * t
+        return ((2 * t3 - 3 * t2 + 1) * p0 + (t3 - 2 * t2 + t) * m0
+                + (-2 * t3 + 3 * t2) * p1 + (t3 - t2) * m1)
+
+    def arc(self, t_s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Arc length ``s`` (m), speed ``v`` (m/s) and acceleration (m/s^2) at ``t_s``."""
+        V, Ta = self.cfg.speed_mps, self.cfg.accel_time_s
+        t = np.maximum(np.asarray(t_s, dtype=float), 0.0)
+        tau = np.clip(t / Ta, 0.0, 1.0) if Ta > 0 else np.ones_like(t)
+        ramp = t < Ta
+        s = np.where(ramp, V * Ta * (tau**3 - 0.5 * tau**4), V * (t - 0.5 * Ta))
+        v = np.where(ramp, V * (3 * tau**2 - 2 * tau**3), V)
+        a = np.where(ramp, V / max(Ta, 1e-12) * (6 * tau - 6 * tau**2), 0.0)
+        return s, v, a
+
+    def state(self, t_s: np.ndarray) -> dict[str, np.ndarray]:
+        """Truth at ``t_s``: ``xy`` ``(N, 2)``, ``yaw``, ``v``, ``omega``, ``a_body`` ``(N, 3)``, ``s``."""
+        s, v, a = self.arc(t_s)
+        kappa = self.curvature(s)
+        a_body = np.column_stack([a, v * v * kappa, np.zeros_like(s)])
+        return {"xy": self.xy(s), "yaw": self.heading(s), "v": v, "omega": v * kappa,
+                "a_body": a_body, "s": s}
+
+    @property
+    def duration_s(self) -> float:
+        return self.cfg.laps * self.L / self.cfg.speed_mps + 0.5 * self.cfg.accel_time_s
+
+
+def make_landmarks(cfg: OutdoorConfig, path: LoopPath, rng: np.random.Generator) -> list[Patch]:
+    """Billboards every ``landmark_spacing_m`` of road, alternating sides, facing the road."""
+    out = []
+    n = int(path.L // cfg.landmark_spacing_m)
+    for i in range(n):
+        s = (i + rng.uniform(0.1, 0.9)) * cfg.landmark_spacing_m
+        psi = float(path.heading(s))
+        tangent = np.array([math.cos(psi), math.sin(psi), 0.0])
+        left = np.array([-tangent[1], tangent[0], 0.0])
+        side = 1.0 if i % 2 == 0 else -1.0
+        offset = rng.uniform(*cfg.landmark_offset_m)
+        size = rng.uniform(*cfg.landmark_size_m)
+        height = rng.uniform(0.6 * size, 0.9 * size)
+        xy = path.xy(np.array([s]))[0]
+        centre = np.array([xy[0], xy[1], 0.0]) + side * offset * left
+        centre[2] = 0.5 * height + rng.uniform(0.0, 0.5)
+        # facing the road, turned by landmark_yaw_deg towards oncoming traffic so that it is
+        # seen from far ahead, not edge-on: u x v points to the road; rows (v) go downwards
+        turn = math.radians(cfg.landmark_yaw_deg)
+        along = math.cos(turn) * tangent - side * math.sin(turn) * left
+        v = np.array([0.0, 0.0, -0.5 * height])
+        u = -side * 0.5 * size * along
+        out.append(Patch(centre, u, v, random_texture(rng)))
+    return out
+
+
+def _gps_errors(cfg: OutdoorConfig, t_ns: np.ndarray,
+                rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """Gauss-Markov bias ``(N, 3)`` and white noise ``(N, 3)`` at fix stamps (exact discretisation)."""
+    sb = np.asarray(cfg.gps_bias_sigma_m)
+    dt = 1.0 / cfg.gps_rate_hz
+    phi = math.exp(-dt / cfg.gps_bias_tau_s)
+    drive = rng.standard_normal((t_ns.shape[0], 3)) * sb * math.sqrt(1.0 - phi * phi)
+    white = rng.standard_normal((t_ns.shape[0], 3)) * np.asarray(cfg.gps_sigma_m)
+    bias = np.empty_like(drive)
+    b = rng.standard_normal(3) * sb  # stationary start
+    for i in range(t_ns.shape[0]):
+        bias[i] = b
+        b = phi * b + drive[i]
+    return bias, white
+
+
+class OutdoorModel:
+    """Truth and sensor streams of ``outdoor-gps`` for one seed."""
+
+    def __init__(self, cfg: OutdoorConfig, seed: int, duration_s: float) -> None:
+        self.cfg = cfg
+        self.duration_s = duration_s
+        self.path = LoopPath(cfg)
+        self.ltp = LocalTangentPlane(cfg.lat0_deg, cfg.lon0_deg, cfg.alt0_m)
+        self.g_ms2 = float(normal_gravity_ms2(cfg.lat0_deg, cfg.alt0_m))
+        streams = np.random.SeedSequence(seed).spawn(5)
+        self._seeds = dict(zip(("landmarks", "gps", "imu", "wheels", "spare"), streams))
+        self.landmarks = make_landmarks(cfg, self.path, self._rng("landmarks"))
+
+    def _rng(self, name: str) -> np.random.Generator:
+        return np.random.default_rng(self._seeds[name])
+
+    def times(self, rate_hz: float) -> np.ndarray:
+        return sample_times_ns(START_NS, rate_hz, self.duration_s)
+
+    def state(self, t_ns: np.ndarray) -> dict[str, np.ndarray]:
+        return self.path.state((np.asarray(t_ns) - START_NS) / NS_PER_S)
+
+    def gps_fix_errors(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """All fix stamps, their bias and white error ``(N, 3)`` ENU, and the in-outage mask."""
+        t_ns = self.times(self.cfg.gps_rate_hz)
+        bias, white = _gps_errors(self.cfg, t_ns, self._rng("gps"))
+        if not self.cfg.noise:
+            bias, white = np.zeros_like(bias), np.zeros_like(white)
+        t_s = (t_ns - START_NS) / NS_PER_S
+        o0 = self.cfg.gps_outage_start_s
+        outage = (t_s >= o0) & (t_s < o0 + self.cfg.gps_outage_s)
+        return t_ns, bias, white, outage
+
+    def camera_pose(self, t_ns: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``R_world_cam`` ``(N, 3, 3)`` (optical axes) and optical centre ``(N, 3)``."""
+        st = self.state(t_ns)
+        c, s = np.cos(st["yaw"]), np.sin(st["yaw"])
+        R_wb = np.zeros((len(c), 3, 3))
+        R_wb[:, 0, 0], R_wb[:, 0, 1], R_wb[:, 1, 0], R_wb[:, 1, 1], R_wb[:, 2, 2] = c, -s, s, c, 1
+        off = np.asarray(self.cfg.camera_xyz_m)
+        p = np.column_stack([st["xy"], np.zeros(len(c))]) + R_wb @ off
+        return R_wb @ R_BASE_OPTICAL, p
+
+    def wheel_distance(self, t_ns: np.ndarray) -> np.ndarray:
+        """True distance ``(N, 2)`` rolled by [left, right] wheels: s -+ (b/2)(psi - psi_0)."""
+        st = self.state(t_ns)
+        dpsi = st["yaw"] - float(self.path.heading(0.0))
+        half = 0.5 * self.cfg.track_width_m
+        return np.column_stack([st["s"] - half * dpsi, st["s"] + half * dpsi])
+
+    # --- streams ------------------------------------------------------------------------
+
+    def gps_stream(self) -> Iterator[Message]:
+        cfg = self.cfg
+        t_ns, bias, white, outage = self.gps_fix_errors()
+        var = np.asarray(cfg.gps_sigma_m) ** 2 + np.asarray(cfg.gps_bias_sigma_m) ** 2
+        cov = np.diag(var)
+        for sl in chunked(np.arange(t_ns.shape[0])):
+            st = self.state(t_ns[sl])
+            enu = np.column_stack([st["xy"], np.zeros(len(sl))]) + bias[sl] + white[sl]
+            lat, lon, alt = self.ltp.enu_to_geodetic(enu)
+            for j, i in enumerate(sl.tolist()):
+                if outage[i]:
+                    continue
+                t = int(t_ns[i])
+                yield "/gps/fix", t, NavSatFix(Header(t, "gps"), 0, 1, float(lat[j]),
+                                               float(lon[j]), float(alt[j]), cov.copy(), 2)
+
+    def imu_stream(self) -> Iterator[Message]:
+        cfg = self.cfg
+        nz = cfg.imu_noise if cfg.noise else ImuNoise.none()
+        errors = ImuErrors(nz, cfg.imu_rate_hz, self._rng("imu"))
+        gravity = np.array([0.0, 0.0, self.g_ms2])
+        for t_chunk in chunked(self.times(cfg.imu_rate_hz)):
+            st = self.state(t_chunk)
+            bias, white = errors.draw(t_chunk.shape[0])
+            gyro = np.column_stack([np.zeros((len(t_chunk), 2)), st["omega"]]) + bias[:, :3] + white[:, :3]
+            # specific force f = R^T (a - g) with g = (0, 0, -g0); planar, so R^T g is -g
+            accel = st["a_body"] + gravity + bias[:, 3:] + white[:, 3:]
+            for i, t in enumerate(t_chunk.tolist()):
+                yield "/imu/data", t, imu_record(t, gyro[i], accel[i], nz)
+
+    def wheel_streams(self) -> Iterator[Message]:
+        """``/wheel_encoders`` and ``/odom`` (dead reckoning from the counts), interleaved."""
+        cfg = self.cfg
+        rng = self._rng("wheels")
+        scale = 1.0 + (rng.normal(0.0, cfg.wheel_scale_std, 2) if cfg.noise else np.zeros(2))
+        turned = np.zeros(2)
+        prev_true = np.zeros(2)
+        prev_counts = np.zeros(2)
+        odo = PlanarOdometry(cfg.odom_sigma_v_mps, cfg.odom_sigma_w_rads)
+        kappa1, b = cfg.encoder_counts_per_m, cfg.track_width_m
+        last_t: int | None = None
+        for t_chunk in chunked(self.times(cfg.encoder_rate_hz)):
+            dist = self.wheel_distance(t_chunk)
+            inc = np.diff(np.vstack([prev_true, dist]), axis=0)
+            prev_true = dist[-1]
+            slip = rng.normal(0.0, cfg.wheel_slip_std, inc.shape) if cfg.noise else 0.0
+            cum = turned + np.cumsum(inc * scale * (1.0 + slip), axis=0)
+            turned = cum[-1]
+            counts = np.floor(cum * kappa1)
+            for i, t in enumerate(t_chunk.tolist()):
+                yield "/wheel_encoders", t, JointState(
+                    Header(t, "base_link"), ("left_wheel", "right_wheel"), counts[i].copy(),
+                    np.zeros(0), np.zeros(0))
+                dt = 0.0 if last_t is None else (t - last_t) / NS_PER_S
+                dc = counts[i] - prev_counts
+                prev_counts, last_t = counts[i], t
+                v = (dc[0] + dc[1]) / (2 * kappa1 * dt) if dt > 0 else 0.0
+                w = (dc[1] - dc[0]) / (kappa1 * b * dt) if dt > 0 else 0.0
+                yield "/odom", t, odo.step(t, v, w)
+
+    def camera_stream(self) -> Iterator[Message]:
+        cfg = self.cfg
+        cam = cfg.camera
+        fmt = "mono8; jpeg compressed mono8"
+        for t_chunk in chunked(self.times(cfg.camera_rate_hz), 200):
+            R, p = self.camera_pose(t_chunk)
+            for i, t in enumerate(t_chunk.tolist()):
+                img = render(cam, R[i], p[i], self.landmarks)
+                yield "/camera/camera_info", t, cam.info(t, "camera_optical_frame")
+                yield "/camera/image_raw/compressed", t, CompressedImage(
+                    Header(t, "camera_optical_frame"), fmt, encode_jpeg(img, cfg.jpeg_quality))
+
+    def mocap_stream(self) -> Iterator[Message]:
+        for t_chunk in chunked(self.times(self.cfg.mocap_rate_hz)):
+            st = self.state(t_chunk)
+            xyz = np.column_stack([st["xy"], np.zeros(len(t_chunk))])
+            yield from pose_records("/mocap/pose", t_chunk, xyz, st["yaw"])
+
+    def static_transforms(self) -> TFMessage:
+        ident = quat_from_yaw(0.0)
+        q_cam = _quat_from_matrix(R_BASE_OPTICAL)
+        h = Header(START_NS, "base_link")
+        return TFMessage((
+            Transform(h, "imu_link", np.zeros(3), ident),
+            Transform(h, "gps", np.zeros(3), ident),
+            Transform(h, "camera_optical_frame", np.asarray(self.cfg.camera_xyz_m, float), q_cam),
+        ))
+
+    def messages(self) -> Iterator[Message]:
+        yield "/tf_static", START_NS, self.static_transforms()
+        yield from merge_streams(self.mocap_stream(), self.gps_stream(), self.imu_stream(),
+                                 self.wheel_streams(), self.camera_stream())
+
+
+def _quat_from_matrix(R: np.ndarray) -> np.ndarray:
+    from scipy.spatial.transform import Rotation
+
+    return Rotation.from_matrix(R).as_quat()
+
+
+def make(seed: int, duration_s: float | None = None, **options: Any) -> SimulatedLog:
+    """Build the ``outdoor-gps`` log.
+
+    Args:
+        seed: seeds landmarks/textures, GPS, IMU and wheel noise (independent streams).
+        duration_s: log length; default two laps (``laps * L / V + T_a / 2``, 242 s).
+        **options: any :class:`OutdoorConfig` field, e.g. ``camera_rate_hz=2``,
+            ``gps_outage_start_s=60``, ``noise=False``.
+
+    Returns:
+        The lazy message stream, a ``.landmarks.json`` side file and ``truth`` with
+        ``model`` (:class:`OutdoorModel`: ``state``, ``gps_fix_errors``, ``camera_pose``,
+        ``wheel_distance``, ``landmarks``, ``ltp``), ``config`` and ``start_ns``.
+    """
+    known = {f.name for f in fields(OutdoorConfig)}
+    unknown = sorted(set(options) - known)
+    if unknown:
+        raise UsageError(f"outdoor-gps: unknown option(s) {', '.join(unknown)}; "
+                         f"expected one of {', '.join(sorted(known))}")
+    cfg = OutdoorConfig(**options)
+    duration = LoopPath(cfg).duration_s if duration_s is None else float(duration_s)
+    model = OutdoorModel(cfg, seed, duration)
+    landmarks = {"frame_id": "world", "origin_geodetic": [cfg.lat0_deg, cfg.lon0_deg, cfg.alt0_m],
+                 "landmarks": [{"centre_m": p.centre.tolist(), "corners_m": p.corners.tolist()}
+                               for p in model.landmarks]}
+    return SimulatedLog(messages=model.messages(), side_files={".landmarks.json": landmarks},
+                        truth={"model": model, "config": cfg, "start_ns": START_NS})
+
+
+SCENARIO = register(Scenario(
+    name="outdoor-gps",
+    summary="300 m loop driven twice at 50.8466 N 4.3528 E: GPS with bias and 30 s outage, IMU, "
+            "wheels, camera",
+    description=(
+        "World: ENU frame 'world' at the start position 50.8466 N, 4.3528 E, 60 m (WGS-84);\n"
+        "textured billboards (1.5-2.5 m) every 6 m of road, alternating sides, 4-8 m off it\n"
+        "(<log>.landmarks.json). Path: smooth convex closed loop of 300 m, rest to 2.5 m/s in\n"
+        "4 s, two laps (242 s). /gps/fix 5 Hz: white sigma (1.0, 1.0, 1.5) m ENU plus a\n"
+        "Gauss-Markov bias sigma (1.5, 1.5, 3.0) m, tau 100 s; no fixes for 30 s from t = 90 s;\n"
+        "covariance type 2 = white + bias variance. /imu/data 100 Hz: gyro 0.005 rad/s white,\n"
+        "bias 0.002 rad/s + 2e-5 rad/s/sqrt(s) walk; accel (incl. gravity 9.811) 0.05 m/s^2 white,\n"
+        "bias 0.05 m/s^2 + 5e-4 walk; no orientation. /wheel_encoders 50 Hz cumulative counts,\n"
+        "3260 counts/m, track 0.60 m, 1 % slip, 0.05 % scale; /odom from them. Camera 10 Hz\n"
+        "320x240 mono JPEG, 60 deg HFOV, at (0.4, 0, 1.2) m on base_link. /mocap/pose 50 Hz.\n"
+        "Tests: GPS/INS/encoder fusion, outage bridging, SIFT visual SLAM and loop closure."
+    ),
+    default_duration_s=2.0 * 300.0 / 2.5 + 2.0,
+    make=make,
+))
