@@ -171,7 +171,8 @@ def select_scan_points(
 ) -> tuple[np.ndarray, np.ndarray]:
     """The ICP source points of one organized scan: away from edges, with normals, sampled.
 
-    Steps: range gate and depth-edge mask; a random subset of at most ``8 · n_pairs`` candidate
+    Steps: range gate and depth-edge mask (radius ``max(edge_radius_px, normal_radius_px)``, so no
+    plane-fit window crosses an edge); a random subset of at most ``8 · n_pairs`` candidate
     pixels (bounds the cost); normals by :func:`organized_normals`; ``cfg.n_pairs`` points by
     normal-space (or uniform) sampling.
 
@@ -187,7 +188,9 @@ def select_scan_points(
     rng_m = np.linalg.norm(xyz, axis=-1)
     with np.errstate(invalid="ignore"):
         keep = (rng_m >= cfg.min_range_m) & (rng_m <= cfg.max_range_m)
-    keep &= ~depth_edge_mask(xyz, cfg.edge_jump_rel, cfg.edge_jump_abs_m, cfg.edge_radius_px)
+    # a normal window must not straddle an edge either, hence the larger of the two radii
+    radius = max(cfg.edge_radius_px, cfg.normal_radius_px)
+    keep &= ~depth_edge_mask(xyz, cfg.edge_jump_rel, cfg.edge_jump_abs_m, radius)
     rows, cols = np.nonzero(keep)
     n_cand = min(rows.shape[0], 8 * cfg.n_pairs)
     pick = rng.choice(rows.shape[0], size=n_cand, replace=False) if n_cand < rows.shape[0] else slice(None)
