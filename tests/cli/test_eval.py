@@ -14,7 +14,6 @@ from click.testing import CliRunner
 from scipy.spatial.transform import Rotation
 
 from formats.covariance_io import write_covariances
-from formats.records import Trajectory
 from formats.tum import write_tum
 from scanloc_cli.main import cli
 from tests.evaluation.conftest import make_traj, perturb, transform

@@ -9,8 +9,7 @@ from scipy.spatial.transform import Rotation
 from formats.records import Trajectory
 
 
-def make_traj(n: int = 400, rate_hz: float = 50.0, t0_ns: int = 1_700_000_000_000_000_000,
-              seed: int = 0) -> Trajectory:
+def make_traj(n: int = 400, rate_hz: float = 50.0, t0_ns: int = 1_700_000_000_000_000_000) -> Trajectory:
     """A smooth 3-D path with varied rotation (a wobbling loop), ``n`` poses."""
     t = np.arange(n) / rate_hz
     xyz = np.stack([2.0 * np.cos(0.3 * t) + 0.1 * t, 1.5 * np.sin(0.4 * t),
@@ -18,7 +17,6 @@ def make_traj(n: int = 400, rate_hz: float = 50.0, t0_ns: int = 1_700_000_000_00
     rpy = np.stack([0.1 * np.sin(0.9 * t), 0.15 * np.cos(0.5 * t), 0.6 * t], axis=1)
     quat = Rotation.from_euler("xyz", rpy).as_quat()
     t_ns = t0_ns + np.round(t * 1e9).astype(np.int64)
-    del seed
     return Trajectory(t_ns=t_ns, xyz=xyz, quat_xyzw=quat)
 
 
