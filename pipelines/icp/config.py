@@ -32,7 +32,8 @@ class IcpConfig:
         stop_rotation_rad / stop_translation_m: stop early when a step's correction is below both;
             ``None`` means run all ``max_iterations`` (paper).
         min_pairs: fewer kept pairs than this -> the scan is not used as a measurement.
-        kdtree_workers: threads for ``cKDTree.query`` (-1 = all cores).
+        kdtree_workers: threads for ``cKDTree.query`` (-1 = all cores; 1 is faster for 3000
+            queries, where starting threads costs more than it saves).
         covariance_method: ``"eq14"`` (``δ² N/N_p A⁻¹``, paper) or ``"hessian"`` (``σ² A⁻¹``).
         delta_m: δ of eq. 14, the correlated depth-resolution error (paper: about 1 cm).
         sigma_m: σ of the Hessian method, the independent point noise.
@@ -70,7 +71,7 @@ class IcpConfig:
     stop_rotation_rad: float | None = 1e-6
     stop_translation_m: float | None = 1e-6
     min_pairs: int = 30
-    kdtree_workers: int = -1
+    kdtree_workers: int = 1
     covariance_method: str = "eq14"
     delta_m: float = 0.01
     sigma_m: float = 0.01

@@ -54,7 +54,11 @@ def _linear_system(
     a: np.ndarray, b: np.ndarray, n: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``A``, ``g = Σ H_iᵀ y_i`` and the residuals ``y_i`` for pairs in one frame."""
-    H = np.hstack([np.cross(a, n), n])  # H_i = [(a_i × n_i)ᵀ, n_iᵀ]  (eq. 8)
+    H = np.empty((a.shape[0], 6))  # H_i = [(a_i × n_i)ᵀ, n_iᵀ]  (eq. 8); np.cross is slow here
+    H[:, 0] = a[:, 1] * n[:, 2] - a[:, 2] * n[:, 1]
+    H[:, 1] = a[:, 2] * n[:, 0] - a[:, 0] * n[:, 2]
+    H[:, 2] = a[:, 0] * n[:, 1] - a[:, 1] * n[:, 0]
+    H[:, 3:] = n
     y = np.einsum("ij,ij->i", n, a - b)  # y_i = n_iᵀ (a_i − b_i)
     return H.T @ H, H.T @ y, y
 
