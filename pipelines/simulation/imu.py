@@ -16,6 +16,7 @@ from typing import Any
 
 import numpy as np
 
+from formats.errors import ConfigError
 from formats.records import Header, Imu, Odometry, Pose
 
 NS_PER_S = 1_000_000_000
@@ -34,6 +35,33 @@ def sample_times_ns(start_ns: int, rate_hz: float, duration_s: float) -> np.ndar
     """Sample stamps ``start_ns + round(k / rate)`` for every ``k`` with ``k / rate < duration``."""
     n = int(np.ceil(duration_s * rate_hz - 1e-9))
     return start_ns + np.round(np.arange(n) * (NS_PER_S / rate_hz)).astype(np.int64)
+
+
+def split_tuple_options(cls: type, options: dict[str, Any], *, scenario: str) -> dict[str, Any]:
+    """``--set key=a,b,c`` strings -> float tuples for the tuple-of-number fields of ``cls``.
+
+    Raises:
+        ConfigError: a string for a field that only takes typed values (nested tuples,
+            dataclasses), or a number that does not parse.
+    """
+    out = dict(options)
+    defaults = cls()
+    for key, raw in options.items():
+        default = getattr(defaults, key, None)
+        if not isinstance(raw, str) or default is None or isinstance(default, (bool, int, float, str)):
+            continue
+        if not (isinstance(default, tuple) and all(isinstance(x, (int, float)) for x in default)):
+            raise ConfigError(f"scenario {scenario}: option {key} cannot be given as text")
+        try:
+            value = tuple(float(x) for x in raw.split(","))
+        except ValueError as err:
+            raise ConfigError(f"scenario {scenario}: option {key}={raw!r}: expected "
+                              f"{len(default)} comma-separated numbers") from err
+        if len(value) != len(default):
+            raise ConfigError(f"scenario {scenario}: option {key}={raw!r}: expected "
+                              f"{len(default)} comma-separated numbers, got {len(value)}")
+        out[key] = value
+    return out
 
 
 def merge_streams(*streams: Iterable[Message]) -> Iterator[Message]:

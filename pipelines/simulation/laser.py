@@ -23,14 +23,14 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
 
-from formats.errors import UsageError
+from formats.errors import ConfigError
 from formats.records import Header, JointState, LaserScan, TFMessage, Transform
-from pipelines.simulation.base import Scenario, SimulatedLog, register
+from pipelines.simulation.base import Scenario, SimulatedLog, parse_options, register
 from pipelines.simulation.imu import (
     NS_PER_S,
     START_NS,
@@ -40,6 +40,7 @@ from pipelines.simulation.imu import (
     pose_records,
     quat_from_yaw,
     sample_times_ns,
+    split_tuple_options,
 )
 from pipelines.simulation.kinematics import DiffDrive, Segment
 
@@ -367,14 +368,16 @@ def make(seed: int, duration_s: float | None = None, **options: Any) -> Simulate
     """
     opts = dict(options)
     head_rate = opts.pop("head_rate_deg_s", None)
+    cfg = parse_options(LaserLinesConfig,
+                        split_tuple_options(LaserLinesConfig, opts, scenario="laser-lines"),
+                        scenario="laser-lines")
     if head_rate is not None:
-        opts["mount"] = replace(opts.get("mount", SensorMount()),
-                                head_rate_rads=math.radians(float(head_rate)))
-    unknown = sorted(set(opts) - {f.name for f in fields(LaserLinesConfig)})
-    if unknown:
-        raise UsageError(f"laser-lines: unknown option(s) {', '.join(unknown)}; expected "
-                         f"head_rate_deg_s or {', '.join(f.name for f in fields(LaserLinesConfig))}")
-    cfg = LaserLinesConfig(**opts)
+        try:
+            rate = math.radians(float(head_rate))
+        except ValueError as err:
+            raise ConfigError(f"scenario laser-lines: option head_rate_deg_s={head_rate!r}: "
+                              "expected float") from err
+        cfg = replace(cfg, mount=replace(cfg.mount, head_rate_rads=rate))
     duration = float(SCENARIO.default_duration_s if duration_s is None else duration_s)
     model = LaserLinesModel(cfg)
     # a scan is logged if its last sample falls inside the duration

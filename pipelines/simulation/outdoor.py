@@ -20,15 +20,15 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterator
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
-from formats.errors import UsageError
+from formats.errors import ConfigError
 from formats.records import CompressedImage, Header, JointState, NavSatFix, TFMessage, Transform
 from pipelines.geodesy import LocalTangentPlane, normal_gravity_ms2
-from pipelines.simulation.base import Scenario, SimulatedLog, register
+from pipelines.simulation.base import Scenario, SimulatedLog, parse_options, register
 from pipelines.simulation.camera import (
     R_BASE_OPTICAL,
     Patch,
@@ -50,6 +50,7 @@ from pipelines.simulation.imu import (
     pose_records,
     quat_from_yaw,
     sample_times_ns,
+    split_tuple_options,
 )
 
 @dataclass(frozen=True)
@@ -377,12 +378,12 @@ def make(seed: int, duration_s: float | None = None, **options: Any) -> Simulate
         ``model`` (:class:`OutdoorModel`: ``state``, ``gps_fix_errors``, ``camera_pose``,
         ``wheel_distance``, ``landmarks``, ``ltp``), ``config`` and ``start_ns``.
     """
-    known = {f.name for f in fields(OutdoorConfig)}
-    unknown = sorted(set(options) - known)
-    if unknown:
-        raise UsageError(f"outdoor-gps: unknown option(s) {', '.join(unknown)}; "
-                         f"expected one of {', '.join(sorted(known))}")
-    cfg = OutdoorConfig(**options)
+    cfg = parse_options(OutdoorConfig,
+                        split_tuple_options(OutdoorConfig, options, scenario="outdoor-gps"),
+                        scenario="outdoor-gps")
+    if not (cfg.gps_rate_hz > 0 and cfg.imu_rate_hz > 0 and cfg.camera_rate_hz > 0
+            and cfg.encoder_rate_hz > 0 and cfg.mocap_rate_hz > 0 and cfg.speed_mps > 0):
+        raise ConfigError("scenario outdoor-gps: rates and speed_mps must be > 0")
     duration = LoopPath(cfg).duration_s if duration_s is None else float(duration_s)
     model = OutdoorModel(cfg, seed, duration)
     landmarks = {"frame_id": "world", "origin_geodetic": [cfg.lat0_deg, cfg.lon0_deg, cfg.alt0_m],

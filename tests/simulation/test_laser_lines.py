@@ -232,3 +232,9 @@ def test_unknown_option_is_a_usage_error() -> None:
 
     with pytest.raises(UsageError, match="unknown option"):
         laser.make(0, 1.0, scan_hz=5)
+
+
+def test_text_options_are_converted() -> None:
+    log = laser.make(0, 1.0, head_rate_deg_s="10", noise="0")
+    cfg = log.truth["config"]
+    assert cfg.mount.head_rate_rads == pytest.approx(math.radians(10)) and cfg.noise is False

@@ -226,3 +226,15 @@ def test_determinism() -> None:
     ta = outdoor.make(9, 1.0).truth["model"].landmarks[0].texture
     tc = outdoor.make(10, 1.0).truth["model"].landmarks[0].texture
     assert not np.array_equal(ta, tc)
+
+
+def test_text_options_from_the_command_line_are_converted() -> None:
+    from formats.errors import ConfigError
+
+    log = outdoor.make(0, 1.0, camera_rate_hz="5", gps_sigma_m="2,2,3", noise="false")
+    cfg = log.truth["config"]
+    assert cfg.camera_rate_hz == 5.0 and cfg.gps_sigma_m == (2.0, 2.0, 3.0) and cfg.noise is False
+    with pytest.raises(ConfigError, match="gps_sigma_m"):
+        outdoor.make(0, 1.0, gps_sigma_m="2,2")
+    with pytest.raises(ConfigError, match="unknown option"):
+        outdoor.make(0, 1.0, camera_fps=5)
