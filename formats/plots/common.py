@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import io
+from collections.abc import Sequence
 from pathlib import Path
 
 import matplotlib
@@ -46,3 +47,42 @@ def rpy_deg(traj: Trajectory) -> np.ndarray:
 
 def seconds(t_ns: np.ndarray, t0_ns: int) -> np.ndarray:
     return (np.asarray(t_ns, dtype=np.int64) - t0_ns) * 1e-9
+
+
+def plot_poses(out: Path, gt: Trajectory | None,
+               named: Sequence[tuple[str, Trajectory]]) -> list[Path]:
+    """Overhead XY view (``trajectories_xy``), x/y/z (``xyz_time``) and roll/pitch/yaw
+    (``rpy_time``) against time, each estimate labelled, ground truth dashed when given."""
+    firsts = [int(t.t_ns[0]) for _, t in named if len(t)] + ([int(gt.t_ns[0])] if gt is not None and len(gt) else [])
+    t0 = min(firsts) if firsts else 0
+    written: list[Path] = []
+    fig, ax = plt.subplots(figsize=(6.5, 6))
+    if gt is not None:
+        ax.plot(gt.xyz[:, 0], gt.xyz[:, 1], **GT_STYLE)
+    for label, traj in named:
+        ax.plot(traj.xyz[:, 0], traj.xyz[:, 1], linewidth=1.0, label=label)
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_title("Overhead view")
+    ax.legend(loc="best", fontsize="small")
+    ax.grid(True, alpha=0.3)
+    written += save_figure(fig, out / "trajectories_xy")
+
+    for stem, labels, of in (
+        ("xyz_time", ("x [m]", "y [m]", "z [m]"), lambda t: t.xyz),
+        ("rpy_time", ("roll [deg]", "pitch [deg]", "yaw [deg]"), rpy_deg),
+    ):
+        fig, axes = plt.subplots(3, 1, figsize=(8, 7), sharex=True)
+        gt_vals = of(gt) if gt is not None else None
+        for k, axk in enumerate(axes):
+            if gt is not None:
+                axk.plot(seconds(gt.t_ns, t0), gt_vals[:, k], **GT_STYLE)
+            for label, traj in named:
+                axk.plot(seconds(traj.t_ns, t0), of(traj)[:, k], linewidth=1.0, label=label)
+            axk.set_ylabel(labels[k])
+            axk.grid(True, alpha=0.3)
+        axes[0].legend(loc="best", fontsize="small")
+        axes[-1].set_xlabel("time [s]")
+        written += save_figure(fig, out / stem)
+    return written

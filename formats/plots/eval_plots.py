@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from formats.plots.common import GT_STYLE, plt, rpy_deg, save_figure, seconds
+from formats.plots.common import GT_STYLE, plot_poses, plt, save_figure, seconds
 from formats.records import Trajectory
 
 
@@ -58,39 +58,7 @@ def _safe(name: str) -> str:
 
 def plot_trajectories(out: Path, gt: Trajectory, series: Sequence[EvalSeries]) -> list[Path]:
     """Overhead XY view, and x/y/z and roll/pitch/yaw against time, with ground truth."""
-    t0 = int(gt.t_ns[0])
-    written: list[Path] = []
-    fig, ax = plt.subplots(figsize=(6.5, 6))
-    ax.plot(gt.xyz[:, 0], gt.xyz[:, 1], **GT_STYLE)
-    for s in series:
-        ax.plot(s.est.xyz[:, 0], s.est.xyz[:, 1], linewidth=1.0,
-                label=f"{s.name} (align {s.align_label})")
-    ax.set_xlabel("x [m]")
-    ax.set_ylabel("y [m]")
-    ax.set_aspect("equal", adjustable="datalim")
-    ax.set_title("Overhead view")
-    ax.legend(loc="best", fontsize="small")
-    ax.grid(True, alpha=0.3)
-    written += save_figure(fig, out / "trajectories_xy")
-
-    gt_rpy = rpy_deg(gt)
-    for stem, labels, gt_vals, values in (
-        ("xyz_time", ("x [m]", "y [m]", "z [m]"), gt.xyz, [s.est.xyz for s in series]),
-        ("rpy_time", ("roll [deg]", "pitch [deg]", "yaw [deg]"), gt_rpy,
-         [rpy_deg(s.est) for s in series]),
-    ):
-        fig, axes = plt.subplots(3, 1, figsize=(8, 7), sharex=True)
-        for k, axk in enumerate(axes):
-            axk.plot(seconds(gt.t_ns, t0), gt_vals[:, k], **GT_STYLE)
-            for s, v in zip(series, values):
-                axk.plot(seconds(s.est.t_ns, t0), v[:, k], linewidth=1.0,
-                         label=f"{s.name} (align {s.align_label})")
-            axk.set_ylabel(labels[k])
-            axk.grid(True, alpha=0.3)
-        axes[0].legend(loc="best", fontsize="small")
-        axes[-1].set_xlabel("time [s]")
-        written += save_figure(fig, out / stem)
-    return written
+    return plot_poses(out, gt, [(f"{s.name} (align {s.align_label})", s.est) for s in series])
 
 
 def plot_errors(out: Path, t0_ns: int, series: Sequence[EvalSeries]) -> list[Path]:

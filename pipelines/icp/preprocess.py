@@ -166,23 +166,23 @@ def voxel_downsample(
     return out, nsum / np.where(norm > 0.0, norm, 1.0)
 
 
-def select_scan_points(
-    xyz: np.ndarray, cfg: IcpConfig, rng: np.random.Generator
+def surface_points(
+    xyz: np.ndarray, cfg: IcpConfig, rng: np.random.Generator, max_points: int | None = None
 ) -> tuple[np.ndarray, np.ndarray]:
-    """The ICP source points of one organized scan: away from edges, with normals, sampled.
+    """Points of an organized scan away from depth edges, with plane-fit normals.
 
     Steps: range gate and depth-edge mask (radius ``max(edge_radius_px, normal_radius_px)``, so no
-    plane-fit window crosses an edge); a random subset of at most ``8 · n_pairs`` candidate
-    pixels (bounds the cost); normals by :func:`organized_normals`; ``cfg.n_pairs`` points by
-    normal-space (or uniform) sampling.
+    plane-fit window crosses an edge); a random subset of at most ``max_points`` candidate
+    pixels (all when ``None``); normals by :func:`organized_normals` (pixels without a normal are
+    dropped).
 
     Args:
         xyz: organized cloud ``(H, W, 3)`` in the sensor frame, NaN for missing points.
-        cfg: parameters (``edge_*``, ``normal_*``, ``*_range_m``, ``n_pairs``, ``n_buckets``).
-        rng: random generator (the sampling is random; seed it for reproducibility).
+        cfg: parameters (``edge_*``, ``normal_*``, ``*_range_m``).
+        rng: random generator for the subset.
 
     Returns:
-        ``points`` ``(n, 3)`` and unit ``normals`` ``(n, 3)`` in the sensor frame, ``n <= n_pairs``.
+        ``points`` ``(n, 3)`` and unit ``normals`` ``(n, 3)`` in the sensor frame.
     """
     xyz = np.asarray(xyz, dtype=np.float64)
     rng_m = np.linalg.norm(xyz, axis=-1)
@@ -192,11 +192,25 @@ def select_scan_points(
     radius = max(cfg.edge_radius_px, cfg.normal_radius_px)
     keep &= ~depth_edge_mask(xyz, cfg.edge_jump_rel, cfg.edge_jump_abs_m, radius)
     rows, cols = np.nonzero(keep)
-    n_cand = min(rows.shape[0], 8 * cfg.n_pairs)
-    pick = rng.choice(rows.shape[0], size=n_cand, replace=False) if n_cand < rows.shape[0] else slice(None)
-    rows, cols = rows[pick], cols[pick]
+    if max_points is not None and rows.shape[0] > max_points:
+        pick = rng.choice(rows.shape[0], size=max_points, replace=False)
+        rows, cols = rows[pick], cols[pick]
     normals, ok = organized_normals(xyz, rows, cols, cfg.normal_radius_px, cfg.normal_min_points)
-    points, normals = xyz[rows[ok], cols[ok]], normals[ok]
+    return xyz[rows[ok], cols[ok]], normals[ok]
+
+
+def select_scan_points(
+    xyz: np.ndarray, cfg: IcpConfig, rng: np.random.Generator
+) -> tuple[np.ndarray, np.ndarray]:
+    """The ICP source points of one organized scan: away from edges, with normals, sampled.
+
+    :func:`surface_points` on a random subset of at most ``8 · n_pairs`` candidate pixels (bounds
+    the cost), then ``cfg.n_pairs`` points by normal-space (or uniform) sampling.
+
+    Returns:
+        ``points`` ``(n, 3)`` and unit ``normals`` ``(n, 3)`` in the sensor frame, ``n <= n_pairs``.
+    """
+    points, normals = surface_points(xyz, cfg, rng, max_points=8 * cfg.n_pairs)
     return _sample(points, normals, cfg, rng)
 
 
