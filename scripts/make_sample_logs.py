@@ -54,7 +54,8 @@ LOGS = (
               "degenerate ICP covariance along the corridor; ROS 1 bag"),
     SampleLog("laser-lines.mcap", "laser-lines", "mcap", 4, None, (),
               "EKF line extraction and tracking"),
-    SampleLog("outdoor-gps.bag", "outdoor-gps", "ros1", 5, None, (),
+    SampleLog("outdoor-gps.bag", "outdoor-gps", "ros1", 5, None,
+              (("camera_rate_hz", "5"), ("jpeg_quality", "70")),
               "GPS/INS/encoder fusion with visual SLAM; ROS 1 bag"),
 )
 
