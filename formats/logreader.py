@@ -43,6 +43,7 @@ from rosbags.serde import SerdeError
 
 from formats.decode import DECODERS, DecodeError, decode, normalize_msgtype
 from formats.errors import LogFormatError, UsageError
+from formats.records import TFMessage
 
 log = logging.getLogger(__name__)
 
@@ -85,8 +86,9 @@ class TopicStats:
 
     ``read``: messages taken from the container; ``used``: delivered and not
     rejected; ``duplicates`` / ``out_of_order``: dropped for a stamp equal to /
-    older than the last delivered one on the topic; ``bad``: undecodable, invalid
-    or rejected by the consumer; ``zero_stamp``: header stamp 0, log time used.
+    older than the last delivered one on the topic (``TFMessage`` topics: per child
+    frame, and only when no transform of the message is new); ``bad``: undecodable,
+    invalid or rejected by the consumer; ``zero_stamp``: header stamp 0, log time used.
     """
 
     read: int = 0
@@ -455,7 +457,8 @@ class Log:
                 msgtypes: dict[str, str]) -> Iterator[Message]:
         heap: list[tuple[int, int, int, Message]] = []  # (t_ns, seq, log_ns, message)
         seq = itertools.count()
-        last_t: dict[str, int] = {}
+        # last delivered time per (topic, child frame); child "" for non-TF topics
+        last_t: dict[tuple[str, str], int] = {}
         warned: set[tuple[str, str]] = set()
         for m, log_ns in self._decoded(topic_roles, msgtypes):
             heapq.heappush(heap, (m.t_ns, next(seq), log_ns, m))
@@ -468,13 +471,31 @@ class Log:
             if out is not None:
                 yield out
 
-    def _release(self, m: Message, last_t: dict[str, int],
+    def _stamp_keys(self, m: Message) -> list[tuple[tuple[str, str], int]]:
+        """((topic, child frame), time) pairs that order ``m`` on its topic.
+
+        A ``TFMessage`` is ordered per child frame (one message may carry several
+        frames at one stamp, ``/tf_static`` is republished): header source uses each
+        transform's own stamp, log source the message's log time. Every other record
+        is ordered by ``t_ns`` on its topic alone.
+        """
+        if isinstance(m.record, TFMessage) and m.record.transforms:
+            return [((m.topic, tf.child_frame_id),
+                     m.t_ns if self.time_source == "log" else tf.header.stamp_ns)
+                    for tf in m.record.transforms]
+        return [((m.topic, ""), m.t_ns)]
+
+    def _release(self, m: Message, last_t: dict[tuple[str, str], int],
                  warned: set[tuple[str, str]]) -> Message | None:
         st = self.stats[m.topic]
-        prev = last_t.get(m.topic)
-        if prev is not None and m.t_ns <= prev:
-            kind = "duplicate" if m.t_ns == prev else "out-of-order"
-            if kind == "duplicate":
+        keys = self._stamp_keys(m)
+        prevs = [last_t.get(key) for key, _ in keys]
+        # delivered if any of its keys is new; a duplicate if every key repeats the last
+        # delivered time, else out of order
+        if all(p is not None and t <= p for p, (_, t) in zip(prevs, keys)):
+            duplicate = all(t == p for p, (_, t) in zip(prevs, keys))
+            kind = "duplicate" if duplicate else "out-of-order"
+            if duplicate:
                 st.duplicates += 1
             else:
                 st.out_of_order += 1
@@ -483,7 +504,9 @@ class Log:
                 log.warning("%s: topic %s message #%d: %s stamp %d ns dropped (later ones "
                             "counted, not logged)", self.path, m.topic, m.index, kind, m.t_ns)
             return None
-        last_t[m.topic] = m.t_ns
+        for (key, t), p in zip(keys, prevs):
+            if p is None or t > p:
+                last_t[key] = t
         st.used += 1
         return m
 
