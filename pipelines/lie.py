@@ -82,8 +82,8 @@ def so3_right_jacobian(phi: np.ndarray) -> np.ndarray:
     )
 
 
-def _so3_left_jacobian(phi: np.ndarray) -> np.ndarray:
-    # J_l(phi) = J_r(-phi); the "V" matrix of the SE(3) exponential.
+def so3_left_jacobian(phi: np.ndarray) -> np.ndarray:
+    """Left Jacobian ``J_l(φ) = Σ S(φ)^k/(k+1)! = J_r(−φ)`` (the V matrix of the SE(3) exponential)."""
     return so3_right_jacobian(-np.asarray(phi, dtype=np.float64))
 
 
@@ -105,13 +105,13 @@ def se3_exp(xi: np.ndarray) -> np.ndarray:
     """``exp`` of a twist ``xi = (phi, rho)`` ``(6,)`` -> 4x4 matrix ``[[exp(phi), V rho], [0, 1]]``."""
     xi = np.asarray(xi, dtype=np.float64)
     phi, rho = xi[:3], xi[3:]
-    return pose(so3_exp(phi), _so3_left_jacobian(phi) @ rho)
+    return pose(so3_exp(phi), so3_left_jacobian(phi) @ rho)
 
 
 def se3_log(T: np.ndarray) -> np.ndarray:
     """Inverse of :func:`se3_exp`: 4x4 -> ``(phi, rho)`` ``(6,)``."""
     phi = so3_log(T[:3, :3])
-    rho = np.linalg.solve(_so3_left_jacobian(phi), T[:3, 3])
+    rho = np.linalg.solve(so3_left_jacobian(phi), T[:3, 3])
     return np.concatenate([phi, rho])
 
 

@@ -18,6 +18,8 @@ class IcpConfig:
         n_pairs: points selected from each scan by normal-space sampling (paper: 3000).
         n_buckets: normal-space buckets N_p; also the N_p of eq. 14 (text reads "3").
         sampling: ``"normal_space"`` (paper) or ``"uniform"``.
+        candidate_factor: normals are fitted at ``candidate_factor · n_pairs`` random edge-free
+            pixels, the pool the sampling draws from (bounds the cost per scan).
         edge_jump_rel: depth-edge rule: a pixel is an edge if a neighbour's depth differs by more
             than ``edge_jump_rel * depth + edge_jump_abs_m`` or is missing.
         edge_jump_abs_m: see ``edge_jump_rel``.
@@ -50,7 +52,8 @@ class IcpConfig:
         odometry_rate_hz: odometry sample rate; turns per-sample stds into noise densities.
         cv_sigma_omega_radps / cv_sigma_mu_mps: constant-velocity prediction (no odometry): std of
             the unknown change of body angular / linear velocity per second (random walk).
-        kappa1_counts_per_m: wheel encoder counts per metre (text reads "788"; maybe 7880).
+        kappa1_counts_per_m: wheel encoder counts per metre (text reads "788"; we read 7880, a lost
+            zero, as the simulator does).
         kappa2_track_m: distance between the wheel-ground contact points (paper: 0.44 m).
         transition: ``"expm"`` (Φ = expm(A dt)) or ``"first_order"`` (Φ = I + A dt).
     """
@@ -58,6 +61,7 @@ class IcpConfig:
     n_pairs: int = 3000
     n_buckets: int = 3
     sampling: str = "normal_space"
+    candidate_factor: int = 3
     edge_jump_rel: float = 0.05
     edge_jump_abs_m: float = 0.02
     edge_radius_px: int = 2
@@ -86,7 +90,7 @@ class IcpConfig:
     odometry_rate_hz: float = 50.0
     cv_sigma_omega_radps: float = 0.5
     cv_sigma_mu_mps: float = 0.5
-    kappa1_counts_per_m: float = 788.0
+    kappa1_counts_per_m: float = 7880.0
     kappa2_track_m: float = 0.44
     transition: str = "expm"
 
@@ -101,7 +105,7 @@ class IcpConfig:
             )
         if self.transition not in ("expm", "first_order"):
             raise ConfigError(f"icp.transition: expected 'expm' or 'first_order', got {self.transition!r}")
-        for name in ("n_pairs", "n_buckets", "max_iterations", "min_pairs"):
+        for name in ("n_pairs", "n_buckets", "max_iterations", "min_pairs", "candidate_factor"):
             if getattr(self, name) < 1:
                 raise ConfigError(f"icp.{name}: must be >= 1, got {getattr(self, name)}")
         for name in ("reject_distance_m", "delta_m", "sigma_m", "map_voxel_m", "kappa1_counts_per_m",

@@ -28,7 +28,6 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.linalg import expm
 
 from formats.errors import PipelineError
 from pipelines import lie
@@ -221,10 +220,18 @@ class MultiplicativeEKF(_PoseFilter):
     """
 
     def _transition(self, omega: np.ndarray, mu: np.ndarray, dt: float) -> np.ndarray:
-        F = np.zeros((6, 6))
-        F[:3, :3] = -lie.hat(omega)  # dδγ/dt = −S(ω) δγ + ν_ω
-        F[3:, :3] = -self.R @ lie.hat(mu)  # dδp/dt = −R̂ S(µ) δγ + R̂ ν_µ  (eq. 21)
-        return np.eye(6) + F * dt if self.transition == "first_order" else expm(F * dt)
+        # F = [[−S(ω), 0], [−R̂ S(µ), 0]]:  dδγ/dt = −S(ω) δγ + ν_ω, dδp/dt = −R̂ S(µ) δγ + R̂ ν_µ (eq. 21)
+        if self.transition == "first_order":
+            F = np.zeros((6, 6))
+            F[:3, :3] = -lie.hat(omega)
+            F[3:, :3] = -self.R @ lie.hat(mu)
+            return np.eye(6) + F * dt
+        # expm(F dt) in closed form: [[exp(−S(ω)dt), 0], [−R̂ S(µ) dt J_l(−ω dt), I]],
+        # since ∫₀ᵈᵗ exp(−S(ω)s) ds = dt·J_l(−ω dt) (R̂, µ held over the step)
+        Phi = np.eye(6)
+        Phi[:3, :3] = lie.so3_exp(-omega * dt)
+        Phi[3:, :3] = -self.R @ lie.hat(mu) @ lie.so3_left_jacobian(-omega * dt) * dt
+        return Phi
 
     def _noise_map(self) -> np.ndarray:
         return _blockdiag(np.eye(3), self.R)  # R̂ ν_µ, and δy_p = δp + R̂ ν_p

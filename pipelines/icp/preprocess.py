@@ -204,13 +204,13 @@ def select_scan_points(
 ) -> tuple[np.ndarray, np.ndarray]:
     """The ICP source points of one organized scan: away from edges, with normals, sampled.
 
-    :func:`surface_points` on a random subset of at most ``8 · n_pairs`` candidate pixels (bounds
-    the cost), then ``cfg.n_pairs`` points by normal-space (or uniform) sampling.
+    :func:`surface_points` on a random subset of at most ``candidate_factor · n_pairs`` candidate
+    pixels (bounds the cost), then ``cfg.n_pairs`` points by normal-space (or uniform) sampling.
 
     Returns:
         ``points`` ``(n, 3)`` and unit ``normals`` ``(n, 3)`` in the sensor frame, ``n <= n_pairs``.
     """
-    points, normals = surface_points(xyz, cfg, rng, max_points=8 * cfg.n_pairs)
+    points, normals = surface_points(xyz, cfg, rng, max_points=cfg.candidate_factor * cfg.n_pairs)
     return _sample(points, normals, cfg, rng)
 
 

@@ -124,6 +124,16 @@ def test_iekf_transition_is_expm_of_paper_A() -> None:
     np.testing.assert_allclose(f.P, expm(A * dt) @ expm(A * dt).T, atol=1e-12)
 
 
+def test_mekf_closed_form_transition_is_expm_of_F() -> None:
+    omega, mu, dt = np.array([0.1, -0.2, 0.5]), np.array([0.4, 0.1, -0.05]), 0.1
+    R = lie.so3_exp(np.array([0.3, -0.7, 1.9]))
+    F = np.zeros((6, 6))
+    F[:3, :3] = -lie.hat(omega)
+    F[3:, :3] = -R @ lie.hat(mu)  # eq. 21
+    f = MultiplicativeEKF(R, np.zeros(3), np.eye(6), np.zeros((6, 6)))
+    np.testing.assert_allclose(f._transition(omega, mu, dt), expm(F * dt), atol=1e-13)
+
+
 def test_degenerate_information_update_leaves_unobserved_directions_alone() -> None:
     P0 = np.diag([1e-2] * 6)
     f = InvariantEKF(np.eye(3), np.zeros(3), P0, np.zeros((6, 6)))

@@ -1,0 +1,359 @@
+"""The ICP localization pipeline: scans and odometry in, filtered poses and diagnostics out.
+
+One :class:`IcpLocalizer` runs the Invariant EKF and/or the Multiplicative EKF side by side on
+the same inputs (Barczyk et al. 2015, §IV–V). Each depth scan is turned into sampled points with
+normals once; point-to-plane ICP pre-aligned with a predicted pose gives the measured body pose
+and its covariance (eq. 14 or Hessian), which both filters receive:
+
+- ``prealign = "shared"`` (default): ICP runs once per scan, pre-aligned with the prediction of
+  the first filter (the IEKF when both run), and its output — pose and covariance — is fed
+  identically to every filter, as in the paper's comparison.
+- ``prealign = "per_filter"``: each filter pre-aligns ICP with its own prediction (independent
+  runs, as a deployed filter would be).
+
+The pipeline is pure computation: the caller reads the log and writes the outputs.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from formats.errors import ConfigError, PipelineError
+from pipelines import lie
+from pipelines.icp import inputs
+from pipelines.icp.config import IcpConfig
+from pipelines.icp.filters import InvariantEKF, MultiplicativeEKF, UpdateRecord, mekf_P_from_body
+from pipelines.icp.map import IcpMap
+from pipelines.icp.preprocess import select_scan_points, surface_points
+from pipelines.icp.registration import ScanMeasurement, match_scan
+
+FILTERS = ("iekf", "mekf")
+ODOMETRY_SOURCES = ("auto", "wheel_encoders", "odom", "none")
+
+
+@dataclass(frozen=True)
+class IcpRunConfig:
+    """Everything ``scanloc run --pipeline icp`` uses; ``icp`` holds the core's parameters.
+
+    Attributes:
+        icp: ICP, covariance, map and process-noise parameters (:class:`IcpConfig`).
+        odometry: input source: ``auto`` (wheel encoders, else Odometry twist, else none),
+            ``wheel_encoders`` (counts with κ1, κ2), ``odom`` (nav_msgs/Odometry twist) or
+            ``none`` (constant-velocity prediction; the manifest says so).
+        use_imu_gyro: replace ω by the IMU gyro when the log has an IMU.
+        prealign: ``shared`` or ``per_filter`` (see the module docstring).
+        initial_sigma_rot_rad / initial_sigma_yaw_rad / initial_sigma_pos_m: initial 1σ of the
+            filters (body frame) on roll/pitch, yaw and position.
+        initial_yaw_error_deg / initial_position_error_m: an error deliberately added to the
+            initial pose (robustness experiments); 0 by default.
+        initial_pose_xyz_rpy: initial pose (m, rad) when the log has no ground truth to start from.
+        camera_xyz_rpy: ``T_body_sensor`` (m, rad: roll, pitch, yaw of the optical frame) used when
+            the log has no ``/tf_static`` from the body to the depth frame.
+        aggregate_map: add scans with enough novel content to the map (``icp.novelty_*``).
+        seed: seed of the random point sampling (results are deterministic for a seed).
+    """
+
+    icp: IcpConfig = field(default_factory=IcpConfig)
+    odometry: str = "auto"
+    use_imu_gyro: bool = True
+    prealign: str = "shared"
+    initial_sigma_rot_rad: float = 0.01
+    initial_sigma_yaw_rad: float = 0.02
+    initial_sigma_pos_m: float = 0.02
+    initial_yaw_error_deg: float = 0.0
+    initial_position_error_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    initial_pose_xyz_rpy: tuple[float, float, float, float, float, float] = (0.0,) * 6
+    camera_xyz_rpy: tuple[float, float, float, float, float, float] = (
+        0.0, 0.0, 0.0, -np.pi / 2, 0.0, -np.pi / 2)
+    aggregate_map: bool = True
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.odometry not in ODOMETRY_SOURCES:
+            raise ConfigError(f"odometry: expected one of {list(ODOMETRY_SOURCES)}, got {self.odometry!r}")
+        if self.prealign not in ("shared", "per_filter"):
+            raise ConfigError(f"prealign: expected 'shared' or 'per_filter', got {self.prealign!r}")
+        for name in ("initial_sigma_rot_rad", "initial_sigma_yaw_rad", "initial_sigma_pos_m"):
+            if not getattr(self, name) > 0:
+                raise ConfigError(f"{name}: must be > 0, got {getattr(self, name)}")
+
+    @classmethod
+    def paper(cls) -> IcpRunConfig:
+        """The paper's ICP settings (:meth:`IcpConfig.paper`), everything else default."""
+        return cls(icp=IcpConfig.paper())
+
+    def P0(self) -> np.ndarray:
+        """Initial body-frame covariance (rotation, position)."""
+        s = [self.initial_sigma_rot_rad, self.initial_sigma_rot_rad, self.initial_sigma_yaw_rad]
+        return np.diag(np.square(s + [self.initial_sigma_pos_m] * 3))
+
+
+def pose_from_xyz_rpy(v: Sequence[float]) -> np.ndarray:
+    """``(4, 4)`` pose from ``(x, y, z, roll, pitch, yaw)`` (ZYX Tait–Bryan angles)."""
+    x, y, z, roll, pitch, yaw = (float(a) for a in v)
+    R = lie.so3_exp(np.array([0.0, 0.0, yaw])) @ lie.so3_exp(np.array([0.0, pitch, 0.0])) \
+        @ lie.so3_exp(np.array([roll, 0.0, 0.0]))
+    return lie.pose(R, np.array([x, y, z]))
+
+
+@dataclass(frozen=True)
+class ScanDiagnostics:
+    """Per-scan ICP outcome (one per scan and pre-alignment).
+
+    ``filter`` names the filter whose prediction pre-aligned the scan; ``used`` is False when
+    the scan built the map (first scan) or gave too few pairs.
+    """
+
+    t_ns: int
+    filter: str
+    used: bool
+    map_version: int
+    map_points: int
+    n_candidates: int
+    n_kept: int
+    n_rejected_distance: int
+    n_rejected_normal: int
+    residual_rms_m: float
+    iterations: int
+    eigenvalues_A: np.ndarray  # (6,) ascending, as built
+    cov_body: np.ndarray  # (6, 6) ICP covariance of the body pose (rotation, translation)
+    degenerate: bool
+    unobservable_body: np.ndarray  # (k, 6)
+
+
+@dataclass
+class FilterTrack:
+    """What one filter produced: posterior poses at scan times and each update's gain."""
+
+    name: str
+    t_ns: list[int] = field(default_factory=list)
+    T: list[np.ndarray] = field(default_factory=list)
+    P_body: list[np.ndarray] = field(default_factory=list)
+    update_t_ns: list[int] = field(default_factory=list)
+    updates: list[UpdateRecord] = field(default_factory=list)
+
+    def record(self, t_ns: int, T: np.ndarray, P_body: np.ndarray) -> None:
+        self.t_ns.append(t_ns)
+        self.T.append(T.copy())
+        self.P_body.append(P_body.copy())
+
+
+class IcpLocalizer:
+    """Stream odometry and scans through ICP and the filters.
+
+    Args:
+        cfg: the run configuration.
+        T_world_body0: ``(4, 4)`` initial pose (before ``cfg``'s deliberate initial errors).
+        t0_ns: time of the initial pose.
+        T_body_sensor: ``(4, 4)`` depth-camera extrinsic.
+        prior_map: the map, or ``None`` to build it from the first scan at the initial pose.
+        filters: names among ``("iekf", "mekf")``.
+        have_odometry: False when the log has no odometry: constant-velocity prediction.
+    """
+
+    def __init__(self, cfg: IcpRunConfig, *, T_world_body0: np.ndarray, t0_ns: int,
+                 T_body_sensor: np.ndarray, prior_map: IcpMap | None,
+                 filters: Sequence[str] = FILTERS, have_odometry: bool = True) -> None:
+        unknown = [f for f in filters if f not in FILTERS]
+        if unknown or not filters:
+            raise ConfigError(f"filters: expected some of {list(FILTERS)}, got {list(filters)}")
+        self.cfg = cfg
+        self.T_body_sensor = np.asarray(T_body_sensor, dtype=np.float64)
+        self.map = prior_map
+        self.rng = np.random.default_rng(cfg.seed)
+        self.have_odometry = have_odometry
+        T0 = np.array(T_world_body0, dtype=np.float64)
+        err = pose_from_xyz_rpy((*cfg.initial_position_error_m, 0.0, 0.0,
+                                 np.deg2rad(cfg.initial_yaw_error_deg)))
+        T0 = T0 @ err  # the deliberate error is a body-frame perturbation of the initial pose
+        P0 = cfg.P0()
+        c = cfg.icp
+        self.Q_wheels = inputs.wheel_noise_psd(c.sigma_mu_x_mps, c.sigma_omega_z_radps,
+                                               c.off_axis_ratio, c.odometry_rate_hz)
+        self.filters: dict[str, InvariantEKF | MultiplicativeEKF] = {}
+        for name in filters:
+            if name == "iekf":
+                self.filters[name] = InvariantEKF(T0[:3, :3].copy(), T0[:3, 3].copy(), P0.copy(),
+                                                  self.Q_wheels, transition=c.transition)
+            else:
+                self.filters[name] = MultiplicativeEKF(
+                    T0[:3, :3].copy(), T0[:3, 3].copy(), mekf_P_from_body(P0, T0[:3, :3]),
+                    self.Q_wheels, transition=c.transition)
+        self.tracks = {name: FilterTrack(name) for name in filters}
+        self.diagnostics: list[ScanDiagnostics] = []
+        self.t_ns = int(t0_ns)
+        zero = np.zeros(3)
+        # held body twist (ω, µ) and its noise density, per filter (constant velocity differs)
+        self._held = {name: (zero, zero, self._cv_psd() if not have_odometry else self.Q_wheels)
+                      for name in filters}
+        self._last_counts: tuple[int, np.ndarray] | None = None
+        self._gyro: np.ndarray | None = None
+        self._last_post: dict[str, tuple[int, np.ndarray]] = {}
+        self.counts = {"scans": 0, "scans_used": 0, "scans_degenerate": 0, "scans_too_few_pairs": 0,
+                       "map_versions": 0 if prior_map is None else 1, "odometry_steps": 0}
+
+    # --- time propagation -----------------------------------------------------------------
+    def _cv_psd(self, dt_s: float = 0.1) -> np.ndarray:
+        c = self.cfg.icp
+        return inputs.constant_velocity_psd(c.cv_sigma_omega_radps, c.cv_sigma_mu_mps, dt_s)
+
+    def _advance(self, t_ns: int, twist: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]] | None = None) -> None:
+        """Predict every filter from the current time to ``t_ns`` (with ``twist`` or the held one)."""
+        dt = (t_ns - self.t_ns) * 1e-9
+        if dt < 0:
+            raise PipelineError(f"icp: time went backwards ({self.t_ns} -> {t_ns} ns)")
+        if dt > 0:
+            for name, f in self.filters.items():
+                omega, mu, Q = (twist or self._held)[name]
+                if self._gyro is not None and self.cfg.use_imu_gyro:
+                    omega = self._gyro
+                f.predict(omega, mu, dt, Q)
+        self.t_ns = t_ns
+
+    def _hold_all(self, omega: np.ndarray, mu: np.ndarray, Q: np.ndarray) -> dict[str, tuple]:
+        held = {name: (omega, mu, Q) for name in self.filters}
+        self._held = held
+        return held
+
+    def on_odometry(self, t_ns: int, omega: np.ndarray, mu: np.ndarray) -> None:
+        """A measured body twist at ``t_ns`` (nav_msgs/Odometry): held until the next input."""
+        self._advance(t_ns)
+        self._hold_all(np.asarray(omega, float), np.asarray(mu, float), self.Q_wheels)
+        self.counts["odometry_steps"] += 1
+
+    def on_wheel_counts(self, t_ns: int, left_counts: float, right_counts: float) -> None:
+        """Cumulative encoder counts at ``t_ns``: the increment drives the interval just ended."""
+        counts = np.array([left_counts, right_counts], dtype=np.float64)
+        if self._last_counts is None or t_ns <= self._last_counts[0]:
+            self._advance(max(t_ns, self.t_ns))
+            self._last_counts = (t_ns, counts)
+            return
+        t_prev, prev = self._last_counts
+        c = self.cfg.icp
+        omega, mu = inputs.from_wheel_counts(counts[0] - prev[0], counts[1] - prev[1],
+                                             (t_ns - t_prev) * 1e-9, c.kappa1_counts_per_m,
+                                             c.kappa2_track_m)
+        # the increment describes [t_prev, t]; the part after the last event uses it too
+        self._advance(t_ns, self._hold_all(omega, mu, self.Q_wheels))
+        self._last_counts = (t_ns, counts)
+        self.counts["odometry_steps"] += 1
+
+    def on_gyro(self, t_ns: int, omega: np.ndarray) -> None:
+        """An IMU angular rate (body frame) replacing ω from then on (``use_imu_gyro``)."""
+        if self.cfg.use_imu_gyro:
+            self._advance(t_ns)
+            self._gyro = np.asarray(omega, dtype=np.float64)
+
+    # --- scans ----------------------------------------------------------------------------
+    def on_scan(self, t_ns: int, xyz: np.ndarray) -> None:
+        """An organized depth cloud ``(H, W, 3)`` in the sensor frame (NaN where no depth)."""
+        self._advance(t_ns)
+        self.counts["scans"] += 1
+        icp_cfg = self.cfg.icp
+        if self.map is None:
+            self._build_map(xyz)
+            for name, f in self.filters.items():
+                self._record(name, t_ns)
+            self.diagnostics.append(self._map_diag(t_ns, xyz))
+            return
+        points, normals = select_scan_points(xyz, icp_cfg, self.rng)
+        names = list(self.filters)
+        shared: ScanMeasurement | None = None
+        used_any = False
+        for name in names:
+            f = self.filters[name]
+            if self.cfg.prealign == "shared":
+                if shared is None:
+                    shared = self._match(names[0], points, normals, t_ns)
+                meas = shared
+            else:
+                meas = self._match(name, points, normals, t_ns)
+            if meas.usable:
+                used_any = True
+                if meas.noise.degenerate:
+                    rec = f.update(meas.R_y, meas.p_y, info_nu=meas.noise.info)
+                else:
+                    rec = f.update(meas.R_y, meas.p_y, meas.noise.cov)
+                self.tracks[name].update_t_ns.append(t_ns)
+                self.tracks[name].updates.append(rec)
+            self._record(name, t_ns)
+        if used_any:
+            self.counts["scans_used"] += 1
+            if self.cfg.aggregate_map:
+                self._maybe_aggregate(xyz, points)
+        else:
+            self.counts["scans_too_few_pairs"] += 1
+
+    def _match(self, name: str, points: np.ndarray, normals: np.ndarray, t_ns: int) -> ScanMeasurement:
+        f = self.filters[name]
+        assert self.map is not None
+        meas = match_scan(points, normals, self.map, f.T, self.T_body_sensor, self.cfg.icp)
+        icp = meas.icp
+        if meas.noise.degenerate:
+            self.counts["scans_degenerate"] += 1
+        self.diagnostics.append(ScanDiagnostics(
+            t_ns=t_ns, filter=name, used=meas.usable, map_version=self.map.version,
+            map_points=len(self.map), n_candidates=int(points.shape[0]), n_kept=icp.n_kept,
+            n_rejected_distance=icp.n_rejected_distance, n_rejected_normal=icp.n_rejected_normal,
+            residual_rms_m=icp.residual_rms_m, iterations=icp.iterations,
+            eigenvalues_A=icp.eigenvalues.copy(), cov_body=meas.noise.cov.copy(),
+            degenerate=bool(meas.noise.degenerate), unobservable_body=meas.noise.unobservable.copy()))
+        return meas
+
+    def _record(self, name: str, t_ns: int) -> None:
+        f = self.filters[name]
+        T = f.T
+        self.tracks[name].record(t_ns, T, f.P_body())
+        if not self.have_odometry:  # constant velocity: hold the twist between the last two posteriors
+            if name in self._last_post and t_ns > self._last_post[name][0]:
+                t_prev, T_prev = self._last_post[name]
+                dt = (t_ns - t_prev) * 1e-9
+                omega, mu = inputs.constant_velocity(T_prev, T, dt)
+                self._held[name] = (omega, mu, self._cv_psd(dt))
+            self._last_post[name] = (t_ns, T.copy())
+
+    def _primary_T_world_sensor(self) -> np.ndarray:
+        return next(iter(self.filters.values())).T @ self.T_body_sensor
+
+    def _surface_world(self, xyz: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        pts, nrm = surface_points(xyz, self.cfg.icp, self.rng)
+        T = self._primary_T_world_sensor()
+        return pts @ T[:3, :3].T + T[:3, 3], nrm @ T[:3, :3].T
+
+    def _build_map(self, xyz: np.ndarray) -> None:
+        pts, nrm = self._surface_world(xyz)
+        if pts.shape[0] < self.cfg.icp.min_pairs:
+            raise PipelineError(
+                f"icp: the first scan has only {pts.shape[0]} usable points; cannot build a map from it")
+        self.map = IcpMap.from_points(pts, nrm, self.cfg.icp.map_voxel_m)
+        self.counts["map_versions"] += 1
+
+    def _maybe_aggregate(self, xyz: np.ndarray, sampled_sensor: np.ndarray) -> None:
+        assert self.map is not None
+        c = self.cfg.icp
+        T = self._primary_T_world_sensor()
+        sampled_world = sampled_sensor @ T[:3, :3].T + T[:3, 3]
+        if sampled_world.shape[0] == 0:
+            return
+        novel = self.map.novel_mask(sampled_world, c.novelty_distance_m, c.kdtree_workers)
+        if novel.mean() <= c.novelty_fraction:
+            return  # cheap test on the sampled points first; the full scan only when it passes
+        pts, nrm = self._surface_world(xyz)
+        new = self.map.aggregated(pts, nrm, novelty_distance_m=c.novelty_distance_m,
+                                  novelty_fraction=c.novelty_fraction, voxel_m=c.map_voxel_m,
+                                  workers=c.kdtree_workers)
+        if new is not self.map:
+            self.map = new
+            self.counts["map_versions"] += 1
+
+    def _map_diag(self, t_ns: int, xyz: np.ndarray) -> ScanDiagnostics:
+        assert self.map is not None
+        nan6 = np.full(6, np.nan)
+        return ScanDiagnostics(
+            t_ns=t_ns, filter=next(iter(self.filters)), used=False, map_version=self.map.version,
+            map_points=len(self.map), n_candidates=0, n_kept=0, n_rejected_distance=0,
+            n_rejected_normal=0, residual_rms_m=float("nan"), iterations=0, eigenvalues_A=nan6,
+            cov_body=np.full((6, 6), np.nan), degenerate=False, unobservable_body=np.zeros((0, 6)))

@@ -1,0 +1,296 @@
+"""``scanloc run``: localize a robot on a log and write trajectories, covariances and diagnostics.
+
+Output folder (``--out DIR``), every file written atomically; NAME is ``iekf`` / ``mekf``:
+
+==================================== ============================================================
+``trajectory_NAME.tum``              posterior pose at every scan, TUM (evo reads it)
+``covariance_NAME.npz``              per-pose 6×6 covariance, body frame, order roll pitch yaw x y z
+``gains_NAME.npz``                   per update: ``t_ns``, ``K`` (M,6,6), ``innovation``,
+                                     ``correction`` (M,6), ``P`` (M,6,6, the filter's own
+                                     convention), ``meta_json``
+``icp_diagnostics.csv``              per scan (and pre-alignment): pairs kept / rejected, residual,
+                                     iterations, eigenvalues of A, ICP 1σ, degeneracy
+``icp_diagnostics.npz``              the same with full ICP covariances and unobservable directions
+``ground_truth.tum``                 the log's ground truth, when it has one
+``result.mcap``                      PoseWithCovarianceStamped + Path per filter (Foxglove, ROS 2)
+``config.toml``                      the resolved configuration (``--config`` reads it back)
+``manifest.json``                    input checksum, configuration, versions, timing, topic counts
+``plots/*.png|pdf``                  overhead view, x/y/z and roll/pitch/yaw vs time, gains, ICP
+==================================== ============================================================
+
+If the log turns out bad part-way (or on Ctrl-C), what was computed until then is written with
+``"status": "partial"`` in the manifest before the error is reported.
+"""
+
+from __future__ import annotations
+
+import shlex
+import sys
+import time
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Any
+
+import click
+import numpy as np
+
+from formats.errors import DataError, LogFormatError, PipelineError, TopicError, UsageError
+from scanloc_cli.config import resolve_config
+from scanloc_cli.options import log_options, open_log_kwargs
+from scanloc_cli.progress import progress
+
+RUN_ROLES = ("depth_points", "depth_image", "camera_info", "wheel_encoders", "odom", "imu",
+             "ground_truth", "tf_static")
+
+
+def _load_map(map_path: Path | None, from_first_scan: bool, log_path: Path, cfg: Any) -> tuple[Any, dict]:
+    """The prior map (or None for --map-from-first-scan) and a manifest note about it."""
+    from formats.pointcloud_io import read_map
+    from pipelines.icp.map import IcpMap
+    from pipelines.icp.preprocess import estimate_normals
+    from scanloc_cli.simulate import side_file_path
+
+    if map_path is not None and from_first_scan:
+        raise UsageError("--map and --map-from-first-scan exclude each other")
+    if from_first_scan:
+        return None, {"source": "first scan"}
+    if map_path is None:
+        beside = side_file_path(log_path, ".map.ply")
+        if not beside.exists():
+            raise UsageError(f"{log_path}: no map given: pass --map MAP.ply|MAP.pcd or "
+                             f"--map-from-first-scan (looked for {beside.name} beside the log)")
+        map_path = beside
+    points, normals = read_map(map_path)
+    if normals is None:
+        normals = estimate_normals(points, radius_m=4 * cfg.icp.map_voxel_m)
+    m = IcpMap.from_points(points, normals, cfg.icp.map_voxel_m)
+    return m, {"source": str(map_path), "points_in_file": int(points.shape[0]), "points_used": len(m)}
+
+
+def _prepass(log_path: Path, kwargs: dict, roles: dict[str, str]) -> tuple[Any, Any, dict]:
+    """Static transforms and the first ground-truth pose, read before the run."""
+    from formats.logreader import open_log
+    from pipelines.icp.runner import StaticTransforms, pose_matrix
+
+    tf = StaticTransforms()
+    initial = None
+    stats: dict = {}
+    with open_log(log_path, **kwargs) as log:
+        if "tf_static" in roles:
+            for m in log.messages({"tf_static": roles["tf_static"]}):
+                tf.add(m.record)
+            stats[roles["tf_static"]] = log.stats[roles["tf_static"]].as_dict()
+        if "ground_truth" in roles:
+            for m in log.messages({"ground_truth": roles["ground_truth"]}):
+                initial = (m.t_ns, pose_matrix(m.record), m.record.header.frame_id)
+                break
+    return tf, initial, stats
+
+
+@click.command()
+@click.argument("log_path", type=click.Path(exists=True, path_type=Path))
+@click.option("--pipeline", type=click.Choice(["icp"]), required=True,
+              help="Estimator to run (icp: point-to-plane ICP + IEKF/MEKF).")
+@click.option("--filter", "filter_name", type=click.Choice(["iekf", "mekf", "both"]), default="both",
+              show_default=True, help="Which filter(s) to run side by side on the same ICP output.")
+@click.option("--map", "map_path", type=click.Path(exists=True, dir_okay=False, path_type=Path),
+              help="Prior map (PLY or PCD, world frame). Default: LOG-STEM.map.ply beside the log.")
+@click.option("--map-from-first-scan", is_flag=True,
+              help="Build the map from the first scan at the initial pose (then aggregate).")
+@click.option("--config", "config_file", type=click.Path(exists=True, dir_okay=False, path_type=Path),
+              help="TOML/YAML/JSON file of parameters (see `scanloc config show icp`).")
+@click.option("--preset", default="default", show_default=True,
+              help="Parameter set to start from: default, or paper (the paper's ICP settings).")
+@click.option("--set", "sets", multiple=True, metavar="KEY=VALUE",
+              help="Override one parameter, e.g. --set icp.delta_m=0.02 (repeatable).")
+@click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False, path_type=Path),
+              help="Output folder (created if missing).")
+@click.option("--no-plots", is_flag=True, help="Skip the figures.")
+@log_options
+def run(log_path: Path, pipeline: str, filter_name: str, map_path: Path | None,
+        map_from_first_scan: bool, config_file: Path | None, preset: str, sets: tuple[str, ...],
+        out_dir: Path, no_plots: bool, **params: Any) -> None:
+    """Localize the robot of LOG_PATH (MCAP, ROS 1 bag, ROS 2 bag folder) and write --out.
+
+    Output files are listed in the README (section "scanloc run outputs").
+    """
+    from formats.logreader import open_log
+    from pipelines.icp.runner import DEPTH_ROLES, IcpRun
+
+    started = time.perf_counter()
+    started_utc = datetime.now(timezone.utc).isoformat(timespec="seconds")
+    cfg = resolve_config(pipeline, config_file, sets, preset)
+    filters = ("iekf", "mekf") if filter_name == "both" else (filter_name,)
+    prior_map, map_note = _load_map(map_path, map_from_first_scan, log_path, cfg)
+    kwargs = open_log_kwargs(params)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    with open_log(log_path, **kwargs) as log:
+        roles = log.resolve_roles(required=[], optional=RUN_ROLES)
+        if "depth_points" in roles and "depth_image" in roles and "depth_image" not in kwargs["topic_overrides"]:
+            del roles["depth_image"]  # both present: the organized cloud is used
+        if not any(r in roles for r in DEPTH_ROLES):
+            raise TopicError(f"{log_path}: no depth topic: need an organized PointCloud2 or a "
+                             "16UC1/32FC1 Image (+ CameraInfo); use --topic depth_points=/name")
+        if "depth_image" in roles and "camera_info" not in roles:
+            raise TopicError(f"{log_path}: depth image {roles['depth_image']} has no CameraInfo topic; "
+                             "use --topic camera_info=/name")
+        tf, initial, pre_stats = _prepass(log_path, kwargs, roles)
+        world_frame = initial[2] if initial and initial[2] else "world"
+        icp_run = IcpRun(cfg, roles=roles, prior_map=prior_map, filters=filters,
+                         initial=None if initial is None else initial[:2], static_tf=tf,
+                         world_frame=world_frame)
+        main_roles = {k: v for k, v in roles.items() if k != "tf_static"
+                      and not (k in ("wheel_encoders", "odom") and k != icp_run.odometry_source)}
+        status, error = "complete", None
+        try:
+            for m in progress(log.messages(main_roles), desc="scanloc run", unit="msg"):
+                try:
+                    used = icp_run.feed(m.role, m.t_ns, m.record)
+                except DataError as err:
+                    if isinstance(err, PipelineError) and not kwargs["skip_bad"]:
+                        raise
+                    if not kwargs["skip_bad"]:
+                        raise LogFormatError(log_path, str(err), topic=m.topic, index=m.index) from err
+                    log.reject(m, str(err))
+                    continue
+                if not used:
+                    log.reject(m, "not usable by the icp pipeline")
+        except (DataError, KeyboardInterrupt) as err:
+            status, error = "partial", err
+        stats = {t: s.as_dict() for t, s in log.stats.items()}
+        stats.update(pre_stats)
+        read_error = getattr(log, "read_error", None)
+    if icp_run.localizer is None:
+        if error is not None:
+            raise error
+        raise PipelineError(f"{log_path}: no scans or odometry to localize with on {sorted(main_roles.values())}")
+    result = icp_run.result()
+    extra = {"status": status, "error": None if error is None else str(error) or type(error).__name__,
+             "read_error": None if read_error is None else str(read_error),
+             "filters": list(filters), "roles": roles, "odometry_source": result.odometry_source,
+             "notes": result.notes, "counts": result.counts, "map": map_note}
+    created_by = "scanloc " + " ".join(shlex.quote(a) for a in sys.argv[1:]) if sys.argv else None
+    write_outputs(out_dir, result, cfg, log_path=log_path, stats=stats, extra=extra,
+                  wall_time_s=time.perf_counter() - started, started_utc=started_utc,
+                  created_by=created_by, plots=not no_plots)
+    if error is not None:
+        raise error
+    for name in filters:
+        n = len(result.tracks[name].t_ns)
+        click.echo(f"{name}: {n} poses -> {out_dir / f'trajectory_{name}.tum'}", err=True)
+    for note in result.notes:
+        click.echo(f"note: {note}", err=True)
+
+
+def write_outputs(out_dir: Path, result: Any, cfg: Any, *, log_path: Path, stats: dict,
+                  extra: dict, wall_time_s: float, started_utc: str, created_by: str | None,
+                  plots: bool) -> None:
+    """Write every output file of a run into ``out_dir`` (each atomically)."""
+    from formats.config_io import config_to_dict, dump_config
+    from formats.atomic import atomic_write_text
+    from formats.covariance_io import write_covariances
+    from formats.jsonio import dumps_canonical
+    from formats.manifest import build_manifest, write_manifest
+    from formats.result_mcap import write_result_mcap
+    from formats.table_io import write_arrays, write_csv
+    from formats.tum import write_tum
+
+    trajs = {name: result.trajectory(name) for name in result.tracks}
+    written: list[str] = []
+    for name, traj in trajs.items():
+        write_tum(out_dir / f"trajectory_{name}.tum", traj)
+        write_covariances(out_dir / f"covariance_{name}.npz", traj,
+                          extra_meta={"filter": name, "odometry": result.odometry_source})
+        tr = result.tracks[name]
+        ups = tr.updates
+        write_arrays(out_dir / f"gains_{name}.npz", {
+            "t_ns": np.array(tr.update_t_ns, dtype=np.int64),
+            "K": np.array([u.K for u in ups]).reshape(-1, 6, 6),
+            "innovation": np.array([u.innovation for u in ups]).reshape(-1, 6),
+            "correction": np.array([u.correction for u in ups]).reshape(-1, 6),
+            "P": np.array([u.P for u in ups]).reshape(-1, 6, 6),
+            "meta_json": np.array(dumps_canonical({
+                "filter": name, "state_order": ["roll", "pitch", "yaw", "x", "y", "z"],
+                "K_rows": "state correction", "K_columns": "innovation (E_R, E_p)",
+                "convention": ("IEKF: left-invariant errors, body frame" if name == "iekf" else
+                               "MEKF: attitude body frame, position world frame")}))})
+        written += [f"trajectory_{name}.tum", f"covariance_{name}.npz", f"gains_{name}.npz"]
+    diag = result.diagnostics
+    cols = diagnostics_columns(diag)
+    write_csv(out_dir / "icp_diagnostics.csv", cols)
+    write_arrays(out_dir / "icp_diagnostics.npz", {
+        "t_ns": np.array([d.t_ns for d in diag], dtype=np.int64),
+        "cov_body": np.array([d.cov_body for d in diag]).reshape(-1, 6, 6),
+        "eigenvalues_A": np.array([d.eigenvalues_A for d in diag]).reshape(-1, 6),
+        "degenerate": np.array([d.degenerate for d in diag], dtype=bool),
+        "unobservable_body": _stack_dirs([d.unobservable_body for d in diag]),
+    })
+    written += ["icp_diagnostics.csv", "icp_diagnostics.npz"]
+    if result.ground_truth is not None:
+        write_tum(out_dir / "ground_truth.tum", result.ground_truth)
+        written.append("ground_truth.tum")
+    write_result_mcap(out_dir / "result.mcap", trajs, frame_id=result.world_frame)
+    atomic_write_text(out_dir / "config.toml", dump_config(cfg, "toml"))
+    written += ["result.mcap", "config.toml"]
+    if plots and any(len(t) for t in trajs.values()):
+        written += [str(p.relative_to(out_dir)) for p in write_plots(out_dir / "plots", result, trajs)]
+    extra = dict(extra, outputs=sorted(written + ["manifest.json"]))
+    manifest = build_manifest(input_path=log_path, pipeline="icp", config=config_to_dict(cfg),
+                              topic_stats=stats, wall_time_s=wall_time_s, extra=extra,
+                              created_by=created_by, started_utc=started_utc)
+    write_manifest(out_dir / "manifest.json", manifest)
+
+
+def _stack_dirs(dirs: list[np.ndarray]) -> np.ndarray:
+    """``(M, 6, 6)`` unobservable directions per scan, rows padded with NaN."""
+    out = np.full((len(dirs), 6, 6), np.nan)
+    for i, d in enumerate(dirs):
+        out[i, : d.shape[0]] = d
+    return out
+
+
+def diagnostics_columns(diag: list[Any]) -> dict[str, list[Any]]:
+    """The columns of ``icp_diagnostics.csv`` (see the README)."""
+    names = ("roll", "pitch", "yaw", "x", "y", "z")
+    cols: dict[str, list[Any]] = {k: [] for k in (
+        "t_ns", "filter", "used", "map_version", "map_points", "n_candidates", "n_kept",
+        "n_rejected_distance", "n_rejected_normal", "residual_rms_m", "iterations")}
+    cols.update({f"eig_A_{k}": [] for k in range(6)})
+    cols.update({f"sigma_{n}": [] for n in names})
+    cols.update({"degenerate": [], "n_unobservable": []})
+    for d in diag:
+        for k in ("t_ns", "filter", "used", "map_version", "map_points", "n_candidates", "n_kept",
+                  "n_rejected_distance", "n_rejected_normal", "residual_rms_m", "iterations"):
+            cols[k].append(getattr(d, k))
+        for k in range(6):
+            cols[f"eig_A_{k}"].append(float(d.eigenvalues_A[k]))
+        sig = np.sqrt(np.diag(d.cov_body))
+        for k, n in enumerate(names):
+            cols[f"sigma_{n}"].append(float(sig[k]))
+        cols["degenerate"].append(bool(d.degenerate))
+        cols["n_unobservable"].append(int(d.unobservable_body.shape[0]))
+    return cols
+
+
+def write_plots(plot_dir: Path, result: Any, trajs: dict) -> list[Path]:
+    from formats.plots.common import plot_poses
+    from formats.plots.icp_plots import plot_gains, plot_icp_diagnostics
+
+    plot_dir.mkdir(parents=True, exist_ok=True)
+    written = plot_poses(plot_dir, result.ground_truth, [(n.upper(), t) for n, t in trajs.items()])
+    firsts = [int(t.t_ns[0]) for t in trajs.values() if len(t)]
+    t0 = min(firsts)
+    gains = {n: ((np.array(tr.update_t_ns, dtype=np.int64) - t0) * 1e-9,
+                 np.array([u.K for u in tr.updates]).reshape(-1, 6, 6))
+             for n, tr in result.tracks.items()}
+    written += plot_gains(plot_dir, gains)
+    used = [d for d in result.diagnostics if d.n_kept > 0]
+    if used:
+        first = used[0].filter
+        used = [d for d in used if d.filter == first]
+        written += plot_icp_diagnostics(
+            plot_dir, (np.array([d.t_ns for d in used]) - t0) * 1e-9,
+            np.array([d.n_kept for d in used]), np.array([d.residual_rms_m for d in used]),
+            np.sqrt(np.array([np.diag(d.cov_body) for d in used])),
+            np.array([d.degenerate for d in used]))
+    return written
