@@ -7,6 +7,7 @@ import subprocess
 import sys
 
 import numpy as np
+import pytest
 from click.testing import CliRunner
 
 from formats import records as r
@@ -84,3 +85,88 @@ def test_info_subprocess(tmp_path):
         assert "Traceback" not in res.stderr
         lines = [ln for ln in res.stderr.splitlines() if ln.startswith("scanloc: error:")]
         assert len(lines) == 1 and str(path) in lines[0]
+
+
+CONTAINERS = [("mcap", {}, "k.mcap"), ("ros1", {}, "k.bag"),
+              ("ros2", {"ros2_storage": "mcap"}, "k2"), ("ros2", {"ros2_storage": "sqlite3"}, "k2")]
+
+
+def _corrupt_depth_log(path, fmt, kw, n=20):
+    """Clouds and depth images whose sizes disagree with their data, plus an unknown type."""
+    from formats.encode import encode_record
+
+    cloud = r.PointCloud(r.Header(0, "cam"), 8, 8, {k: np.ones((8, 8), np.float32)
+                                                    for k in "xyz"}, True)
+    depth = r.DepthImage(r.Header(0, "cam"), "16UC1", np.ones((8, 8), np.float32))
+    with LogWriter(path, fmt, **kw) as w:
+        for i in range(n):
+            t = 2_000_000_000 + i * 50_000_000
+            _, img = encode_record(r.DepthImage(r.Header(t, "cam"), "16UC1", depth.depth_m))
+            img["height"] = 9  # declares more rows than the data holds
+            w.write_fields("/camera/depth/image_raw", "sensor_msgs/msg/Image", img, t)
+            _, pts = encode_record(r.PointCloud(r.Header(t, "cam"), 8, 8, cloud.fields, True))
+            pts["row_step"] = 7  # disagrees with the data
+            w.write_fields("/camera/depth/points", "sensor_msgs/msg/PointCloud2", pts, t)
+            w.write_fields("/chatter", "std_msgs/msg/String", {"data": f"{i}"}, t)
+    return path
+
+
+@pytest.mark.parametrize("fmt,kw,name", CONTAINERS, ids=["mcap", "ros1", "ros2-mcap",
+                                                         "ros2-sqlite3"])
+def test_info_does_not_decode_payloads(tmp_path, monkeypatch, fmt, kw, name):
+    """Corrupt payloads do not matter to info: it reads indexes, plus one peeked message."""
+    import formats.logreader as logreader
+
+    p = _corrupt_depth_log(tmp_path / name, fmt, kw)
+    decoded: list[str] = []
+    real = logreader.decode
+
+    def counting(msgtype, msg):
+        decoded.append(msgtype)
+        return real(msgtype, msg)
+
+    monkeypatch.setattr(logreader, "decode", counting)
+    res = CliRunner().invoke(cli, ["info", str(p), "--json"])
+    assert res.exit_code == 0, res.output
+    doc = json.loads(res.output)
+    got = {t["name"]: (t["type"], t["count"], t["first_log_ns"], t["last_log_ns"])
+           for t in doc["topics"]}
+    span = (2_000_000_000, 2_950_000_000)
+    assert got == {"/camera/depth/image_raw": ("sensor_msgs/msg/Image", 20, *span),
+                   "/camera/depth/points": ("sensor_msgs/msg/PointCloud2", 20, *span),
+                   "/chatter": ("std_msgs/msg/String", 20, *span)}
+    # only the first depth image is peeked (its encoding decides depth_image vs image)
+    assert decoded == ["sensor_msgs/msg/Image"]
+    assert doc["roles"]["depth_points"]["topic"] == "/camera/depth/points"
+    assert doc["roles"]["depth_image"]["topic"] == "/camera/depth/image_raw"
+
+
+FAULT = """
+import sys
+import formats.logreader as logreader
+from scanloc_cli.main import cli
+
+def fail(self):
+    raise {exc}
+
+logreader.Log.topics = property(fail)
+cli(sys.argv[1:], prog_name="scanloc")
+"""
+
+
+def test_info_subprocess_internal_error_and_interrupt(tmp_path):
+    """Exit 1 (a bug) and 130 (Ctrl-C): one line on stderr; --debug shows a bug's traceback."""
+    good = _log(tmp_path / "good.mcap", n=2)
+    for exc, code, text in (("ZeroDivisionError('boom')", 1,
+                             "scanloc: internal error: ZeroDivisionError: boom (rerun with "
+                             "--debug for the traceback)"),
+                            ("KeyboardInterrupt()", 130, "scanloc: interrupted")):
+        script = FAULT.format(exc=exc)
+        res = subprocess.run([sys.executable, "-c", script, "info", str(good)],
+                             capture_output=True, text=True, timeout=120)
+        assert res.returncode == code, res.stderr
+        assert res.stderr.strip() == text
+    dbg = subprocess.run([sys.executable, "-c", FAULT.format(exc="ZeroDivisionError('boom')"),
+                          "--debug", "info", str(good)], capture_output=True, text=True,
+                         timeout=120)
+    assert dbg.returncode == 1 and "Traceback" in dbg.stderr and "ZeroDivisionError" in dbg.stderr

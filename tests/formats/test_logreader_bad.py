@@ -49,11 +49,14 @@ def test_unknown_format_text_file(tmp_path):
         open_log(tmp_path / "folder")
 
 
-@pytest.mark.parametrize("fmt,name", [("mcap", "t.mcap"), ("ros1", "t.bag")])
-def test_truncated(tmp_path, fmt, name):
-    p = _poses(tmp_path / name, fmt)
-    data = p.read_bytes()
-    p.write_bytes(data[: len(data) // 2])
+@pytest.mark.parametrize("fmt,name,kw", [
+    ("mcap", "t.mcap", {}), ("ros1", "t.bag", {}),
+    ("ros2", "t2", {"ros2_storage": "mcap"}), ("ros2", "t2", {"ros2_storage": "sqlite3"})])
+def test_truncated(tmp_path, fmt, name, kw):
+    p = _poses(tmp_path / name, fmt, **kw)
+    storage = p if p.is_file() else next(f for f in p.iterdir() if f.suffix in (".mcap", ".db3"))
+    data = storage.read_bytes()
+    storage.write_bytes(data[: len(data) // 2])
     with pytest.raises(LogFormatError, match=re.escape(str(p))) as exc:
         _read_all(p)
     assert exc.value.exit_code == 3
