@@ -17,6 +17,7 @@ Example::
 from __future__ import annotations
 
 import heapq
+import importlib
 import itertools
 import logging
 import os
@@ -52,11 +53,24 @@ MCAP_MAGIC = b"\x89MCAP0\r\n"
 ROS1_MAGIC = b"#ROSBAG V2.0\n"
 SQLITE_MAGIC = b"SQLite format 3\x00"
 
+
+def _zstd_errors() -> tuple[type[BaseException], ...]:
+    """zstd error classes of the bindings the readers use (rosbags: ``backports.zstd`` or
+    ``compression.zstd`` on Python >= 3.14; mcap: ``zstandard``)."""
+    found: list[type[BaseException]] = [zstandard.ZstdError]
+    for module in ("backports.zstd", "compression.zstd"):
+        try:
+            found.append(importlib.import_module(module).ZstdError)
+        except (ImportError, AttributeError):
+            continue
+    return tuple(found)
+
+
 # what a corrupt or truncated container raises while being read (libraries differ; rosbags
 # asserts on inconsistent ROS 1 chunk records)
 CONTAINER_ERRORS: tuple[type[BaseException], ...] = (AssertionError,
     McapError, Bag1ReaderError, Bag2ReaderError, AnyReaderError, sqlite3.Error, EOFError,
-    OSError, struct.error, ValueError, RuntimeError, KeyError, IndexError, zstandard.ZstdError,
+    OSError, struct.error, ValueError, RuntimeError, KeyError, IndexError, *_zstd_errors(),
 )
 # what deserialising one message's bytes raises
 PAYLOAD_ERRORS: tuple[type[BaseException], ...] = (

@@ -54,7 +54,7 @@ def test_unknown_format_text_file(tmp_path):
     ("ros2", "t2", {"ros2_storage": "mcap"}), ("ros2", "t2", {"ros2_storage": "sqlite3"})])
 def test_truncated(tmp_path, fmt, name, kw):
     p = _poses(tmp_path / name, fmt, **kw)
-    storage = p if p.is_file() else next(f for f in p.iterdir() if f.suffix in (".mcap", ".db3"))
+    storage = _storage(p)
     data = storage.read_bytes()
     storage.write_bytes(data[: len(data) // 2])
     with pytest.raises(LogFormatError, match=re.escape(str(p))) as exc:
@@ -72,25 +72,39 @@ def _chunk_middle(p) -> int:
     return c.chunk_start_offset + c.chunk_length // 2
 
 
-@pytest.mark.parametrize("fmt,name", [("mcap", "c.mcap"), ("ros1", "c.bag")])
-def test_corrupt_chunk(tmp_path, fmt, name):
-    p = _poses(tmp_path / name, fmt)
-    data = bytearray(p.read_bytes())
-    mid = _chunk_middle(p) if fmt == "mcap" else len(data) // 3
+def _storage(p):
+    """The file holding a log's messages (the log itself, or a ROS 2 bag's storage file)."""
+    return p if p.is_file() else next(f for f in p.iterdir() if f.suffix in (".mcap", ".db3"))
+
+
+CORRUPTIBLE = [("mcap", "c.mcap", {}), ("ros1", "c.bag", {}),
+               ("ros2", "c2", {"ros2_storage": "mcap"})]
+
+
+def _corrupt_second_chunk(p, fmt):
+    f = _storage(p)
+    data = bytearray(f.read_bytes())
+    mid = len(data) // 3 if fmt == "ros1" else _chunk_middle(f)  # the first chunk stays readable
     data[mid: mid + 64] = bytes(64)  # zero bytes inside a compressed chunk
-    p.write_bytes(bytes(data))
-    with pytest.raises(LogFormatError, match=re.escape(str(p))):
+    f.write_bytes(bytes(data))
+
+
+@pytest.mark.parametrize("fmt,name,kw", CORRUPTIBLE)
+def test_corrupt_chunk(tmp_path, fmt, name, kw):
+    p = _poses(tmp_path / name, fmt, **kw)
+    _corrupt_second_chunk(p, fmt)
+    with pytest.raises(LogFormatError, match=re.escape(str(p))) as exc:
         _read_all(p)
+    assert "region" in str(exc.value) and "\n" not in str(exc.value)
 
 
-def test_corrupt_chunk_with_skip_bad_stops_and_records(tmp_path):
-    p = _poses(tmp_path / "c.mcap", "mcap")
-    data = bytearray(p.read_bytes())
-    mid = _chunk_middle(p)  # the first chunk stays readable
-    data[mid: mid + 64] = bytes(64)
-    p.write_bytes(bytes(data))
+@pytest.mark.parametrize("fmt,name,kw", [CORRUPTIBLE[0], CORRUPTIBLE[2]])
+def test_corrupt_chunk_with_skip_bad_stops_and_records(tmp_path, fmt, name, kw):
+    p = _poses(tmp_path / name, fmt, **kw)
+    _corrupt_second_chunk(p, fmt)
     got, log = _read_all(p, skip_bad=True)
-    assert log.read_error is not None and "unreadable MCAP region" in log.read_error
+    kind = "MCAP" if fmt == "mcap" else "ROS 2 bag"
+    assert log.read_error is not None and f"unreadable {kind} region" in log.read_error
     assert 0 < len(got) < 400
     assert log.stats["/mocap/pose"].used == len(got)
 
