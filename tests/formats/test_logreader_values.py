@@ -234,3 +234,69 @@ def test_compressed_colour_and_mono_from_a_log(tmp_path):
 def test_compressed_garbage_is_a_decode_error(data):
     with pytest.raises(DecodeError, match=r"CompressedImage \('png', \d+ bytes\) cannot"):
         decode_compressed(r.CompressedImage(H, "png", data))
+
+
+# --- inconsistent messages -------------------------------------------------------------------
+
+CLOUD2 = r.PointCloud(H, 1, 2, {"x": np.ones(2, np.float32), "y": np.ones(2, np.float32)}, True)
+
+
+def _fields(record: object, **changes: object) -> tuple[str, dict]:
+    msgtype, fields = encode_record(record)
+    for key, value in changes.items():
+        if key.startswith("pf"):  # pf<i>_<name>: a PointField attribute of field i
+            i, name = key[2:].split("_", 1)
+            fields["fields"][int(i)][name] = value
+        else:
+            fields[key] = value
+    return msgtype, fields
+
+
+INCONSISTENT = {
+    "pointfield_datatype": (_fields(CLOUD2, pf1_datatype=9),
+                            "PointCloud2 field 'y': unknown datatype 9"),
+    "pointfield_offset": (_fields(CLOUD2, pf1_offset=6),
+                          "PointCloud2 field 'y' (offset 6, count 1) does not fit point_step 8"),
+    "pointfield_twice": (_fields(CLOUD2, pf1_name="x"), "PointCloud2 field 'x' appears twice"),
+    "image_encoding": (_fields(r.Image(H, "mono8", np.zeros((2, 2), np.uint8)),
+                               encoding="yuv422"), "Image encoding 'yuv422' not supported"),
+    "scan_intensities": (_fields(rep(SCAN, intensities=np.ones(3, np.float32))),
+                         "LaserScan has 5 ranges but 3 intensities"),
+    "joint_names": (_fields(JOINTS, name=["left_wheel"]),
+                    "JointState has 1 names but 2 position values"),
+}
+
+
+@pytest.mark.parametrize("case", INCONSISTENT)
+def test_inconsistent_message_names_topic_and_index(tmp_path, case):
+    (msgtype, fields), text = INCONSISTENT[case]
+    p = _write_fields_log(tmp_path / "x.mcap", f"/x/{case}", msgtype, fields)
+    with open_log(p) as log, pytest.raises(LogFormatError, match=re.escape(
+            f"{p}: topic /x/{case} message #0: {text}")):
+        list(log.messages({"x": f"/x/{case}"}))
+
+
+def test_depth_to_cloud_checks_intrinsics():
+    from formats.decode import depth_to_cloud
+
+    depth = r.DepthImage(H, "16UC1", np.ones((4, 5), np.float32))
+    with pytest.raises(DecodeError, match="depth image is 5x4 but CameraInfo says 6x4"):
+        depth_to_cloud(depth, rep(INFO, width=6))
+    with pytest.raises(DecodeError, match="non-positive focal lengths fx=0.0"):
+        depth_to_cloud(depth, rep(INFO, K=np.diag([0.0, 1.0, 1.0])))
+
+
+def test_organized_cloud_keeps_its_shape_in_every_container(tmp_path, container, kit):
+    fmt, kwargs, name = container
+    rng = np.random.default_rng(4)
+    xyz = rng.normal(size=(3, 4, 3)).astype(np.float32)
+    xyz[1, 2] = np.nan
+    organized = r.PointCloud(H, 3, 4, {k: xyz[..., i] for i, k in enumerate("xyz")}, False)
+    row = r.PointCloud(H, 1, 4, {k: xyz[0, :, i] for i, k in enumerate("xyz")}, True)
+    path = kit.write_log(tmp_path / name, fmt, kwargs, [("/org", organized, 5), ("/row", row, 5)])
+    with open_log(path) as log:
+        got = {m.topic: m.record for m in log.messages({"a": "/org", "b": "/row"})}
+    kit.assert_same(got["/org"], organized)
+    kit.assert_same(got["/row"], row)
+    assert got["/org"].xyz.shape == (3, 4, 3) and got["/row"].xyz.shape == (4, 3)
+    np.testing.assert_array_equal(got["/org"].valid_mask(), np.isfinite(xyz).all(axis=-1))
