@@ -1,0 +1,219 @@
+"""``pipelines.icp.runner``: static transforms, odometry choice, record poses, message dispatch."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from formats import records as r
+from formats.errors import PipelineError
+from pipelines.icp.localizer import IcpRunConfig
+from pipelines.icp.map import IcpMap
+from pipelines.icp.runner import IcpRun, StaticTransforms, choose_odometry, pose_matrix
+from pipelines.simulation import indoor
+
+
+def _random_pose(rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(T, translation, quat_xyzw) built with scipy, independent of ``pipelines.lie``."""
+    rot = Rotation.random(random_state=rng)
+    t = rng.normal(size=3)
+    T = np.eye(4)
+    T[:3, :3] = rot.as_matrix()
+    T[:3, 3] = t
+    return T, t, rot.as_quat()
+
+
+def _tf(parent: str, child: str, t: np.ndarray, q: np.ndarray) -> r.Transform:
+    return r.Transform(r.Header(5, parent), child, t, q)
+
+
+# --- StaticTransforms --------------------------------------------------------------------------
+
+
+@pytest.fixture
+def tree() -> tuple[StaticTransforms, dict[str, np.ndarray]]:
+    """base_link -> mount -> camera -> optical (3 levels) plus a sibling base_link -> laser.
+
+    Added in two messages, children before parents, to show the order does not matter.
+    """
+    rng = np.random.default_rng(11)
+    edges = [("camera", "optical"), ("mount", "camera"), ("base_link", "mount"),
+             ("base_link", "laser")]
+    T: dict[str, np.ndarray] = {}
+    msgs = []
+    for parent, child in edges:
+        T[child], t, q = _random_pose(rng)
+        msgs.append(_tf(parent, child, t, q))
+    tf = StaticTransforms()
+    tf.add(r.TFMessage(tuple(msgs[:2])))
+    tf.add(r.TFMessage(tuple(msgs[2:])))
+    return tf, T
+
+
+def test_lookup_down_a_three_level_chain(tree) -> None:
+    tf, T = tree
+    expected = T["mount"] @ T["camera"] @ T["optical"]  # T_base_optical
+    np.testing.assert_allclose(tf.lookup("base_link", "optical"), expected, atol=1e-12)
+    np.testing.assert_allclose(tf.lookup("mount", "optical"), T["camera"] @ T["optical"], atol=1e-12)
+    np.testing.assert_allclose(tf.lookup("camera", "optical"), T["optical"], atol=1e-12)
+
+
+def test_lookup_up_the_chain_is_the_inverse(tree) -> None:
+    tf, T = tree
+    T_base_optical = T["mount"] @ T["camera"] @ T["optical"]
+    np.testing.assert_allclose(tf.lookup("optical", "base_link"), np.linalg.inv(T_base_optical),
+                               atol=1e-12)
+    np.testing.assert_allclose(tf.lookup("optical", "mount"),
+                               np.linalg.inv(T["camera"] @ T["optical"]), atol=1e-12)
+
+
+def test_lookup_across_branches_and_identity(tree) -> None:
+    tf, T = tree
+    T_base_optical = T["mount"] @ T["camera"] @ T["optical"]
+    expected = np.linalg.inv(T["laser"]) @ T_base_optical  # T_laser_optical
+    np.testing.assert_allclose(tf.lookup("laser", "optical"), expected, atol=1e-12)
+    np.testing.assert_allclose(tf.lookup("optical", "optical"), np.eye(4), atol=0)
+    np.testing.assert_allclose(tf.lookup("base_link", "base_link"), np.eye(4), atol=0)
+
+
+def test_lookup_of_unconnected_frames_is_none(tree) -> None:
+    tf, _ = tree
+    assert tf.lookup("base_link", "gps") is None
+    assert tf.lookup("world", "optical") is None
+    assert StaticTransforms().lookup("a", "b") is None
+
+
+def test_a_republished_transform_replaces_the_old_one(tree) -> None:
+    tf, T = tree
+    T_new, t, q = _random_pose(np.random.default_rng(3))
+    tf.add(r.TFMessage((_tf("camera", "optical", t, q),)))
+    np.testing.assert_allclose(tf.lookup("camera", "optical"), T_new, atol=1e-12)
+    np.testing.assert_allclose(tf.lookup("base_link", "optical"),
+                               T["mount"] @ T["camera"] @ T_new, atol=1e-12)
+
+
+# --- choose_odometry ---------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("available,expected", [
+    ({"wheel_encoders", "odom", "imu"}, "wheel_encoders"),
+    ({"odom", "depth_image"}, "odom"),
+    ({"imu", "depth_points"}, "none"),
+    (set(), "none"),
+])
+def test_auto_prefers_encoders_then_odom_then_none(available: set[str], expected: str) -> None:
+    assert choose_odometry(IcpRunConfig(), available) == expected
+
+
+@pytest.mark.parametrize("asked,available", [
+    ("odom", {"wheel_encoders", "odom"}),
+    ("wheel_encoders", {"wheel_encoders"}),
+    ("none", {"wheel_encoders", "odom"}),
+    ("none", set()),
+])
+def test_an_explicit_source_wins_when_present(asked: str, available: set[str]) -> None:
+    assert choose_odometry(IcpRunConfig(odometry=asked), available) == asked
+
+
+@pytest.mark.parametrize("asked", ["odom", "wheel_encoders"])
+def test_an_explicit_source_missing_from_the_log_is_an_error(asked: str) -> None:
+    with pytest.raises(PipelineError, match=f"odometry={asked!r} requested"):
+        choose_odometry(IcpRunConfig(odometry=asked), {"imu", "depth_image"})
+
+
+# --- pose_matrix -------------------------------------------------------------------------------
+
+
+def test_pose_matrix_of_every_pose_record() -> None:
+    rng = np.random.default_rng(5)
+    T, t, q = _random_pose(rng)
+    h = r.Header(7, "world")
+    cov = np.eye(6)
+    records = [
+        r.Pose(h, t, q),
+        r.Transform(h, "base_link", t, q),
+        r.Odometry(h, "base_link", t, q, cov, np.ones(3), np.ones(3), cov),
+        r.PoseWithCovariance(h, t, q, cov),
+    ]
+    for rec in records:
+        np.testing.assert_allclose(pose_matrix(rec), T, atol=1e-12, err_msg=type(rec).__name__)
+
+
+# --- IcpRun dispatch on simulated messages -----------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def line_sim() -> tuple[list[tuple[str, int, object]], IcpMap]:
+    """One simulated second of ``kinect-line`` (160×120 depth) and its prior map."""
+    log = indoor.make_line(7, 1.0, depth_size="160x120", map_density_per_m2=300)
+    messages = list(log.messages)
+    ply = log.side_files[".map.ply"]
+    return messages, IcpMap.from_points(ply.points, ply.normals, IcpRunConfig().icp.map_voxel_m)
+
+
+ROLE_OF = {"/camera/depth/image_raw": "depth_image", "/camera/depth/camera_info": "camera_info",
+           "/wheel_encoders": "wheel_encoders", "/odom": "odom", "/mocap/pose": "ground_truth",
+           "/tf_static": "tf_static"}
+
+
+def _drive(messages: list[tuple[str, int, object]], prior_map: IcpMap, filters=("iekf",)) -> IcpRun:
+    roles = {role: topic for topic, role in ROLE_OF.items()}
+    tf = StaticTransforms()
+    for topic, _, rec in messages:
+        if topic == "/tf_static":
+            tf.add(rec)
+    first_gt = next((t, rec) for topic, t, rec in messages if topic == "/mocap/pose")
+    run = IcpRun(IcpRunConfig(), roles=roles, prior_map=prior_map, filters=filters,
+                 initial=(first_gt[0], pose_matrix(first_gt[1])), static_tf=tf)
+    for topic, t_ns, rec in messages:
+        if topic != "/tf_static" and ROLE_OF[topic] != "odom":
+            assert run.feed(ROLE_OF[topic], t_ns, rec)
+    return run
+
+
+def test_depth_image_before_or_after_its_camera_info_gives_the_same_track(line_sim) -> None:
+    messages, prior_map = line_sim
+    info_first = sorted(messages, key=lambda m: (m[1], m[0] != "/camera/depth/camera_info"))
+    image_first = sorted(messages, key=lambda m: (m[1], m[0] != "/camera/depth/image_raw"))
+    a = _drive(info_first, prior_map).result()
+    b = _drive(image_first, prior_map).result()
+    n_scans = sum(topic == "/camera/depth/image_raw" for topic, _, _ in messages)
+    assert a.counts["scans"] == b.counts["scans"] == n_scans
+    assert a.odometry_source == "wheel_encoders" and a.notes == []
+    ta, tb = a.trajectory("iekf"), b.trajectory("iekf")
+    np.testing.assert_array_equal(ta.t_ns, tb.t_ns)
+    np.testing.assert_array_equal(ta.xyz, tb.xyz)
+    np.testing.assert_array_equal(ta.cov, tb.cov)
+    assert a.ground_truth is not None
+    assert len(a.ground_truth) == sum(topic == "/mocap/pose" for topic, _, _ in messages)
+
+
+def test_odom_is_not_used_when_encoders_are_the_source(line_sim) -> None:
+    messages, prior_map = line_sim
+    run = IcpRun(IcpRunConfig(), roles={"odom": "/odom", "wheel_encoders": "/wheel_encoders",
+                                        "depth_image": "/d"}, prior_map=prior_map)
+    odom = next(rec for topic, _, rec in messages if topic == "/odom")
+    assert run.odometry_source == "wheel_encoders"
+    assert run.feed("odom", odom.header.stamp_ns, odom) is False
+
+
+def test_unorganized_cloud_and_unnamed_wheels_are_pipeline_errors(line_sim) -> None:
+    _, prior_map = line_sim
+    run = IcpRun(IcpRunConfig(), roles={"depth_points": "/p", "wheel_encoders": "/w"},
+                 prior_map=prior_map)
+    flat = r.PointCloud(r.Header(10, "camera"), 1, 3,
+                        {k: np.ones(3, np.float32) for k in "xyz"}, True)
+    with pytest.raises(PipelineError, match="unorganized point clouds are not supported"):
+        run.feed("depth_points", 10, flat)
+    js = r.JointState(r.Header(10), ("wheel_a", "wheel_b"), np.zeros(2), np.zeros(0), np.zeros(0))
+    with pytest.raises(PipelineError, match=r"one joint named \*left\* and one \*right\*"):
+        run.feed("wheel_encoders", 10, js)
+
+
+def test_a_run_without_any_input_has_no_result() -> None:
+    run = IcpRun(IcpRunConfig(), roles={"depth_image": "/d"}, prior_map=None)
+    assert run.odometry_source == "none"
+    assert any("no odometry" in n for n in run.notes) and any("no ground truth" in n for n in run.notes)
+    with pytest.raises(PipelineError, match="no depth scans or odometry"):
+        run.result()
