@@ -518,9 +518,8 @@ class Log:
                 log.warning("%s: topic %s message #%d: %s stamp %d ns dropped (later ones "
                             "counted, not logged)", self.path, m.topic, m.index, kind, m.t_ns)
             return None
-        for (key, t), p in zip(keys, prevs):
-            if p is None or t > p:
-                last_t[key] = t
+        for key, t in keys:
+            last_t[key] = max(t, last_t.get(key, t))
         st.used += 1
         return m
 
