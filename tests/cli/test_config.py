@@ -1,0 +1,113 @@
+"""``scanloc config show icp``: round trips through --config, presets, formats, one-line errors."""
+
+from __future__ import annotations
+
+import json
+import tomllib
+from pathlib import Path
+from typing import Any
+
+import pytest
+import yaml
+from click.testing import CliRunner
+
+from scanloc_cli.main import cli
+
+# The paper's ICP settings (seed 000, issue 4): 3000 pairs, normal-space sampling,
+# 0.25 m / 45° rejection, 25 fixed iterations (no convergence stop), eq. 14 covariance.
+PAPER = {"icp.n_pairs": 3000, "icp.sampling": "normal_space", "icp.reject_distance_m": 0.25,
+         "icp.reject_normal_angle_deg": 45.0, "icp.max_iterations": 25,
+         "icp.stop_rotation_rad": None, "icp.stop_translation_m": None,
+         "icp.covariance_method": "eq14"}
+
+
+def show(*args: str | Path) -> str:
+    res = CliRunner().invoke(cli, ["config", "show", "icp", *map(str, args)])
+    assert res.exit_code == 0, res.output
+    return res.output
+
+
+def flat(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for k, v in d.items():
+        if isinstance(v, dict):
+            out.update(flat(v, f"{prefix}{k}."))
+        else:
+            out[prefix + k] = v
+    return out
+
+
+def test_toml_fed_back_prints_the_same(tmp_path: Path) -> None:
+    text = show()
+    (tmp_path / "c.toml").write_text(text)
+    assert show("--config", tmp_path / "c.toml") == text
+
+
+def test_an_override_survives_the_round_trip(tmp_path: Path) -> None:
+    text = show("--set", "icp.delta_m=0.02", "--set", "odometry=odom", "--set", "seed=4")
+    data = flat(tomllib.loads(text))
+    assert data["icp.delta_m"] == 0.02 and data["odometry"] == "odom" and data["seed"] == 4
+    (tmp_path / "c.toml").write_text(text)
+    assert show("--config", tmp_path / "c.toml") == text
+    assert show("--config", tmp_path / "c.toml") != show()
+
+
+@pytest.mark.parametrize("fmt,load", [("json", json.loads), ("yaml", yaml.safe_load)])
+def test_json_and_yaml_hold_the_same_values_as_toml(tmp_path: Path, fmt: str, load: Any) -> None:
+    text = show("--format", fmt)
+    data = load(text)
+    assert flat(data) == flat(tomllib.loads(show()))
+    (tmp_path / f"c.{fmt}").write_text(text)
+    assert show("--config", tmp_path / f"c.{fmt}", "--format", fmt) == text
+
+
+def test_paper_preset_differs_from_default_only_in_paper_keys() -> None:
+    default = flat(json.loads(show("--format", "json")))
+    paper = flat(json.loads(show("--preset", "paper", "--format", "json")))
+    assert default.keys() == paper.keys()
+    differ = {k for k in default if default[k] != paper[k]}
+    assert differ <= PAPER.keys()
+    assert {"icp.stop_rotation_rad", "icp.stop_translation_m"} <= differ  # default stops early
+    assert {k: paper[k] for k in PAPER} == PAPER
+
+
+def test_paper_json_fed_back_keeps_the_paper_settings(tmp_path: Path) -> None:
+    text = show("--preset", "paper", "--format", "json")
+    (tmp_path / "p.json").write_text(text)
+    assert show("--config", tmp_path / "p.json", "--format", "json") == text
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "TOML has no null: dump_config writes `# stop_rotation_rad = (unset)` for None, so the "
+    "paper preset's TOML (also run's config.toml) read back with --config silently gets the "
+    "default convergence stop"))
+def test_paper_toml_fed_back_keeps_the_paper_settings(tmp_path: Path) -> None:
+    text = show("--preset", "paper")
+    (tmp_path / "p.toml").write_text(text)
+    assert show("--config", tmp_path / "p.toml") == text
+
+
+def _error(*args: str | Path) -> str:
+    res = CliRunner().invoke(cli, ["config", "show", "icp", *map(str, args)])
+    assert res.exit_code == 2, res.output
+    assert "Traceback" not in res.output
+    errors = [line for line in res.output.splitlines() if line.startswith("scanloc: error:")]
+    assert len(errors) == 1, res.output
+    return errors[0]
+
+
+def test_unknown_key_in_set_and_in_file(tmp_path: Path) -> None:
+    line = _error("--set", "icp.bogus_m=1")
+    assert "unknown config key 'icp.bogus_m'" in line and "icp.delta_m" in line
+    (tmp_path / "bad.toml").write_text("seed = 1\n[icp]\nn_pairs = 100\nnot_a_key = 2\n")
+    assert "unknown config key 'icp.not_a_key'" in _error("--config", tmp_path / "bad.toml")
+    (tmp_path / "bad.yaml").write_text("odometry_typo: odom\n")
+    assert "unknown config key 'odometry_typo'" in _error("--config", tmp_path / "bad.yaml")
+
+
+def test_bad_values_and_presets(tmp_path: Path) -> None:
+    assert "expected an integer" in _error("--set", "icp.n_pairs=many")
+    assert "icp.sampling" in _error("--set", "icp.sampling=random")
+    assert "no preset 'fast'" in _error("--preset", "fast")
+    (tmp_path / "broken.toml").write_text("[icp\n")
+    assert "broken.toml: invalid configuration" in _error("--config", tmp_path / "broken.toml")
