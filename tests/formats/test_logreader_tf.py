@@ -71,8 +71,9 @@ def test_non_tf_topic_still_drops_equal_stamps(tmp_path, kit):
 
 
 def test_frame_repeated_inside_one_message_keeps_its_newest_stamp(tmp_path, kit):
-    msgs = [("/tf", _tf(("camera", 3 * S), ("camera", 2500 * MS)), 1 * S),
+    msgs = [("/tf_static", _tf(("laser", 0)), 0),
+            ("/tf", _tf(("camera", 3 * S), ("camera", 2500 * MS)), 1 * S),
             ("/tf", _tf(("camera", 2800 * MS)), 3 * S)]  # older than camera@3 s
     path = kit.write_log(tmp_path / "rep.mcap", "mcap", {}, msgs)
-    got, stats = _read(path)
-    assert got == [("/tf", 0)] and stats["/tf"]["out_of_order"] == 1
+    got, stats = _read(path, reorder_window_s=0.0)  # no buffer: delivered in log order
+    assert got == [("/tf_static", 0), ("/tf", 0)] and stats["/tf"]["out_of_order"] == 1
