@@ -10,7 +10,8 @@ Output folder (``--out DIR``), every file written atomically; NAME is ``iekf`` /
                                      convention), ``meta_json``
 ``icp_diagnostics.csv``              per scan (and pre-alignment): pairs kept / rejected, residual,
                                      iterations, eigenvalues of A, ICP 1σ, degeneracy
-``icp_diagnostics.npz``              the same with full ICP covariances and unobservable directions
+``icp_diagnostics.npz``              the same with full ICP covariances, unobservable directions and
+                                     the ICP-measured body poses
 ``ground_truth.tum``                 the log's ground truth, when it has one
 ``result.mcap``                      PoseWithCovarianceStamped + Path per filter (Foxglove, ROS 2)
 ``config.toml``                      the resolved configuration (``--config`` reads it back)
@@ -224,6 +225,7 @@ def write_outputs(out_dir: Path, result: Any, cfg: Any, *, log_path: Path, stats
         "eigenvalues_A": np.array([d.eigenvalues_A for d in diag]).reshape(-1, 6),
         "degenerate": np.array([d.degenerate for d in diag], dtype=bool),
         "unobservable_body": _stack_dirs([d.unobservable_body for d in diag]),
+        "T_world_body_icp": np.array([d.T_world_body_icp for d in diag]).reshape(-1, 4, 4),
     })
     written += ["icp_diagnostics.csv", "icp_diagnostics.npz"]
     if result.ground_truth is not None:

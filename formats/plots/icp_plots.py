@@ -68,7 +68,8 @@ def plot_icp_diagnostics(out: Path, t_s: np.ndarray, n_kept: np.ndarray, residua
             ax.fill_between(t_s, 0, 1, where=degenerate, transform=ax.get_xaxis_transform(),
                             color="red", alpha=0.12, linewidth=0,
                             label="degenerate scan" if ax is axes[0] else None)
-    axes[0].legend(loc="best", fontsize="small")
+    if degenerate.any():
+        axes[0].legend(loc="best", fontsize="small")
     axes[2].legend(loc="best", fontsize="small")
     axes[3].legend(loc="best", fontsize="small")
     fig.suptitle("ICP per scan (body-frame covariance)")

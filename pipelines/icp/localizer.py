@@ -122,6 +122,7 @@ class ScanDiagnostics:
     cov_body: np.ndarray  # (6, 6) ICP covariance of the body pose (rotation, translation)
     degenerate: bool
     unobservable_body: np.ndarray  # (k, 6)
+    T_world_body_icp: np.ndarray  # (4, 4) the measured body pose (NaN when no measurement)
 
 
 @dataclass
@@ -300,7 +301,8 @@ class IcpLocalizer:
             n_rejected_distance=icp.n_rejected_distance, n_rejected_normal=icp.n_rejected_normal,
             residual_rms_m=icp.residual_rms_m, iterations=icp.iterations,
             eigenvalues_A=icp.eigenvalues.copy(), cov_body=meas.noise.cov.copy(),
-            degenerate=bool(meas.noise.degenerate), unobservable_body=meas.noise.unobservable.copy()))
+            degenerate=bool(meas.noise.degenerate), unobservable_body=meas.noise.unobservable.copy(),
+            T_world_body_icp=lie.pose(meas.R_y, meas.p_y)))
         return meas
 
     def _record(self, name: str, t_ns: int) -> None:
@@ -356,4 +358,5 @@ class IcpLocalizer:
             t_ns=t_ns, filter=next(iter(self.filters)), used=False, map_version=self.map.version,
             map_points=len(self.map), n_candidates=0, n_kept=0, n_rejected_distance=0,
             n_rejected_normal=0, residual_rms_m=float("nan"), iterations=0, eigenvalues_A=nan6,
-            cov_body=np.full((6, 6), np.nan), degenerate=False, unobservable_body=np.zeros((0, 6)))
+            cov_body=np.full((6, 6), np.nan), degenerate=False, unobservable_body=np.zeros((0, 6)),
+            T_world_body_icp=np.full((4, 4), np.nan))
