@@ -1,0 +1,531 @@
+"""``scanloc run --pipeline icp`` end to end on short simulated logs written by the real writers.
+
+Accuracy bounds here are sanity checks (a broken pipeline misses them by far), not the tuned
+numbers of the evaluation.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import shutil
+import subprocess
+import sys
+import warnings
+from collections.abc import Callable, Iterable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+import pytest
+from click.testing import CliRunner
+from evo.tools import file_interface
+from mcap.reader import make_reader
+from mcap_ros2.decoder import DecoderFactory
+from scipy.spatial.transform import Rotation
+
+from formats.covariance_io import read_covariances
+from formats.encode import encode_record
+from formats.logreader import open_log
+from formats.logwriter import LogWriter
+from formats.manifest import strip_volatile
+from formats.records import Trajectory
+from formats.tum import read_tum
+from pipelines.simulation import indoor
+from scanloc_cli.main import cli
+from scanloc_cli.simulate import simulate_to, write_side_file
+
+SMALL = {"depth_size": "160x120", "map_density_per_m2": "300"}
+DEPTH = "/camera/depth/image_raw"
+Message = tuple[str, int, Any]
+
+DIAG_COLUMNS = (
+    ["t_ns", "filter", "used", "map_version", "map_points", "n_candidates", "n_kept",
+     "n_rejected_distance", "n_rejected_normal", "residual_rms_m", "iterations"]
+    + [f"eig_A_{k}" for k in range(6)]
+    + [f"sigma_{n}" for n in ("roll", "pitch", "yaw", "x", "y", "z")]
+    + ["degenerate", "n_unobservable"])
+
+
+def scanloc(*args: str | Path) -> Any:
+    return CliRunner().invoke(cli, [str(a) for a in args])
+
+
+def run_ok(log: Path, out: Path, *args: str | Path) -> dict[str, Any]:
+    """Run the icp pipeline, expect success, return the manifest."""
+    res = scanloc("run", log, "--pipeline", "icp", "--out", out, *args)
+    assert res.exit_code == 0, res.output
+    return json.loads((out / "manifest.json").read_text())
+
+
+def position_yaw_errors(out: Path, name: str = "iekf") -> tuple[np.ndarray, np.ndarray]:
+    """Per-pose position error (m) and yaw error (rad) against ``ground_truth.tum``."""
+    est, gt = read_tum(out / f"trajectory_{name}.tum"), read_tum(out / "ground_truth.tum")
+    idx = np.searchsorted(gt.t_ns, est.t_ns)
+    assert np.array_equal(gt.t_ns[idx], est.t_ns)  # scans fall on mocap stamps
+    d_pos = np.linalg.norm(est.xyz - gt.xyz[idx], axis=1)
+    rel = Rotation.from_quat(gt.quat_xyzw[idx]).inv() * Rotation.from_quat(est.quat_xyzw)
+    return d_pos, np.abs(rel.as_euler("ZYX")[:, 0])
+
+
+def write_log(path: Path, messages: Iterable[Message], fmt: str = "mcap", **kw: Any) -> Path:
+    with LogWriter(path, fmt, **kw) as w:
+        for topic, t_ns, rec in messages:
+            w.write(topic, rec, t_ns)
+    return path
+
+
+def file_bytes(folder: Path, skip: Iterable[str] = ()) -> dict[str, bytes]:
+    return {str(p.relative_to(folder)): p.read_bytes() for p in sorted(folder.rglob("*"))
+            if p.is_file() and p.name not in skip}
+
+
+# --- fixtures ----------------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def line_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """3 s of ``kinect-line`` as MCAP, with ``line.map.ply`` beside it (``scanloc simulate``)."""
+    log = tmp_path_factory.mktemp("line") / "line.mcap"
+    simulate_to("kinect-line", log, fmt="mcap", seed=1, duration_s=3.0, options=dict(SMALL))
+    return log
+
+
+@pytest.fixture(scope="module")
+def line_run(line_log: Path) -> tuple[Path, list[warnings.WarningMessage]]:
+    """Both filters, plots on: the output folder and the warnings the run raised."""
+    out = line_log.parent / "out"
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        run_ok(line_log, out)
+    return out, list(caught)
+
+
+@pytest.fixture(scope="module")
+def short_sim() -> tuple[list[Message], Any]:
+    """1.5 s of ``kinect-line`` (seed 2) as a message list and its map, for hand-made logs."""
+    log = indoor.make_line(2, 1.5, **SMALL)
+    return list(log.messages), log.side_files[".map.ply"]
+
+
+@pytest.fixture(scope="module")
+def short_dir(tmp_path_factory: pytest.TempPathFactory, short_sim) -> Path:
+    d = tmp_path_factory.mktemp("short")
+    write_side_file(d / "map.ply", short_sim[1])
+    return d
+
+
+@pytest.fixture(scope="module")
+def short_mcap(short_dir: Path, short_sim) -> Path:
+    return write_log(short_dir / "short.mcap", short_sim[0])
+
+
+@pytest.fixture(scope="module")
+def short_iekf(short_mcap: Path, short_dir: Path) -> Path:
+    """``--filter iekf`` on the short MCAP log."""
+    out = short_dir / "out_iekf"
+    run_ok(short_mcap, out, "--filter", "iekf", "--no-plots", "--map", short_dir / "map.ply")
+    return out
+
+
+# --- end to end on kinect-line -----------------------------------------------------------------
+
+
+def test_every_documented_output_is_written(line_run) -> None:
+    out, caught = line_run
+    expected = {"config.toml", "manifest.json", "result.mcap", "ground_truth.tum",
+                "icp_diagnostics.csv", "icp_diagnostics.npz"}
+    expected |= {f"{kind}_{name}.{ext}" for name in ("iekf", "mekf")
+                 for kind, ext in (("trajectory", "tum"), ("covariance", "npz"), ("gains", "npz"))}
+    expected |= {f"plots/{stem}.{ext}" for stem in ("trajectories_xy", "xyz_time", "rpy_time",
+                                                     "gains_yaw_x_y", "icp_diagnostics")
+                 for ext in ("png", "pdf")}
+    on_disk = set(file_bytes(out))
+    assert expected <= on_disk
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert set(manifest["outputs"]) == on_disk  # the manifest lists exactly what is there
+    for name in on_disk:
+        assert (out / name).stat().st_size > 0, name
+    assert not [w for w in caught if issubclass(w.category, UserWarning)], \
+        [str(w.message) for w in caught]
+
+
+def test_trajectories_read_back_with_ours_and_evo(line_run, line_log: Path) -> None:
+    out, _ = line_run
+    with open_log(line_log) as log:
+        depth_stamps = [m.t_ns for m in log.messages({"depth_image": DEPTH})]
+    for name in ("iekf", "mekf"):
+        path = out / f"trajectory_{name}.tum"
+        ours = read_tum(path)
+        assert ours.frame_id == "world" and ours.meta["filter"] == name
+        assert ours.meta["odometry"] == "wheel_encoders"
+        assert ours.t_ns.tolist() == depth_stamps  # one posterior pose per scan
+        evo = file_interface.read_tum_trajectory_file(str(path))
+        np.testing.assert_allclose(evo.timestamps, ours.t_ns * 1e-9, rtol=0, atol=1e-6)
+        np.testing.assert_array_equal(evo.positions_xyz, ours.xyz)
+        np.testing.assert_array_equal(evo.orientations_quat_wxyz, ours.quat_xyzw[:, [3, 0, 1, 2]])
+        np.testing.assert_allclose(np.linalg.norm(ours.quat_xyzw, axis=1), 1.0, atol=1e-12)
+
+
+def test_covariances_match_poses_and_are_spd(line_run) -> None:
+    out, _ = line_run
+    for name in ("iekf", "mekf"):
+        t_ns, cov, meta = read_covariances(out / f"covariance_{name}.npz")
+        traj = read_tum(out / f"trajectory_{name}.tum")
+        np.testing.assert_array_equal(t_ns, traj.t_ns)
+        assert cov.shape == (len(traj), 6, 6)
+        np.testing.assert_array_equal(cov, cov.transpose(0, 2, 1))
+        assert np.linalg.eigvalsh(cov).min() > 0
+        assert meta["state_order"] == ["roll", "pitch", "yaw", "x", "y", "z"]
+        assert meta["frame"] == "body" and meta["extra"]["filter"] == name
+
+
+def test_gains_and_diagnostics_shapes(line_run) -> None:
+    out, _ = line_run
+    manifest = json.loads((out / "manifest.json").read_text())
+    counts = manifest["counts"]
+    for name in ("iekf", "mekf"):
+        g = np.load(out / f"gains_{name}.npz")
+        m = g["t_ns"].shape[0]
+        assert m == counts["scans_used"] > 0
+        assert g["K"].shape == (m, 6, 6) and g["P"].shape == (m, 6, 6)
+        assert g["innovation"].shape == (m, 6) and g["correction"].shape == (m, 6)
+        assert np.isfinite(g["K"]).all()
+        assert set(g["t_ns"]) <= set(read_tum(out / f"trajectory_{name}.tum").t_ns)
+        # an update applies its gain to its innovation
+        np.testing.assert_allclose(np.einsum("mij,mj->mi", g["K"], g["innovation"]),
+                                   g["correction"], rtol=1e-9, atol=1e-12)
+        assert json.loads(str(g["meta_json"]))["filter"] == name
+    csv = pd.read_csv(out / "icp_diagnostics.csv")
+    assert list(csv.columns) == DIAG_COLUMNS
+    assert len(csv) == counts["scans"]
+    assert set(csv["filter"]) == {"iekf"}  # shared pre-alignment: the IEKF's prediction
+    assert csv["used"].sum() == counts["scans_used"]
+    assert (csv["n_kept"] + csv["n_rejected_distance"] + csv["n_rejected_normal"]
+            <= csv["n_candidates"]).all()
+    eig = csv[[f"eig_A_{k}" for k in range(6)]].to_numpy()
+    assert (np.diff(eig, axis=1) >= 0).all() and (eig > 0).all()
+    npz = np.load(out / "icp_diagnostics.npz")
+    n = len(csv)
+    assert npz["t_ns"].tolist() == csv["t_ns"].tolist()
+    assert npz["cov_body"].shape == (n, 6, 6) and npz["eigenvalues_A"].shape == (n, 6)
+    np.testing.assert_allclose(np.sqrt(np.diagonal(npz["cov_body"], axis1=1, axis2=2)),
+                               csv[[c for c in DIAG_COLUMNS if c.startswith("sigma_")]].to_numpy(),
+                               rtol=1e-12)
+    assert npz["degenerate"].tolist() == csv["degenerate"].astype(bool).tolist()
+
+
+def test_result_mcap_decodes_with_mcap_ros2(line_run) -> None:
+    out, _ = line_run
+    with open(out / "result.mcap", "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        msgs = [(ch.topic, m) for _, ch, _, m in reader.iter_decoded_messages()]
+    for name in ("iekf", "mekf"):
+        traj = read_tum(out / f"trajectory_{name}.tum")
+        poses = [m for topic, m in msgs if topic == f"/scanloc/{name}/pose"]
+        assert len(poses) == len(traj)
+        for m, t, xyz in zip(poses, traj.t_ns, traj.xyz):
+            assert m.header.stamp.sec * 10**9 + m.header.stamp.nanosec == t
+            assert m.header.frame_id == "world"
+            p = m.pose.pose.position
+            assert [p.x, p.y, p.z] == xyz.tolist()
+            assert np.all(np.diag(np.reshape(m.pose.covariance, (6, 6))) > 0)
+        paths = [m for topic, m in msgs if topic == f"/scanloc/{name}/path"]
+        assert len(paths) == 1 and len(paths[0].poses) == len(traj)
+
+
+def test_manifest_counts_topics_and_config(line_run, line_log: Path) -> None:
+    out, _ = line_run
+    m = json.loads((out / "manifest.json").read_text())
+    assert m["status"] == "complete" and m["error"] is None and m["read_error"] is None
+    assert m["pipeline"] == "icp" and m["filters"] == ["iekf", "mekf"]
+    assert m["odometry_source"] == "wheel_encoders" and m["notes"] == []
+    assert m["input"]["sha256"] == hashlib.sha256(line_log.read_bytes()).hexdigest()
+    assert Path(m["map"]["source"]) == line_log.with_name("line.map.ply")
+    with open_log(line_log) as log:
+        in_log = {t.name: t.count for t in log.topics}
+    n_scans = in_log[DEPTH]
+    assert m["counts"]["scans"] == n_scans and m["counts"]["scans_used"] == n_scans
+    assert len(read_tum(out / "trajectory_iekf.tum")) == n_scans
+    # /odom is not read when the wheel encoders are the odometry source
+    assert set(m["topics"]) == set(in_log) - {"/odom"}
+    for topic, st in m["topics"].items():
+        assert st["read"] == st["used"] == in_log[topic], topic
+        assert st["bad"] == st["duplicates"] == st["out_of_order"] == 0
+    assert m["totals"]["read"] == sum(in_log[t] for t in m["topics"])
+    shown = scanloc("config", "show", "icp", "--format", "json")
+    assert shown.exit_code == 0
+    assert m["config"] == json.loads(shown.output)
+
+
+def test_iekf_tracks_ground_truth(line_run) -> None:
+    out, _ = line_run
+    gt = read_tum(out / "ground_truth.tum")
+    assert np.ptp(gt.xyz[:, 0]) > 0.2  # the robot moved
+    for name in ("iekf", "mekf"):
+        d_pos, d_yaw = position_yaw_errors(out, name)
+        assert d_pos.max() < 0.03, (name, d_pos.max())
+        assert np.degrees(d_yaw.max()) < 1.0, (name, np.degrees(d_yaw.max()))
+
+
+def test_two_runs_are_byte_identical(line_run, line_log: Path) -> None:
+    out, _ = line_run
+    again = line_log.parent / "again"
+    m2 = run_ok(line_log, again)
+    m1 = json.loads((out / "manifest.json").read_text())
+    assert file_bytes(again, skip={"manifest.json"}) == file_bytes(out, skip={"manifest.json"})
+    assert strip_volatile(m1) == strip_volatile(m2)
+
+
+def test_noise_free_log_gives_sub_centimetre_error(tmp_path: Path) -> None:
+    log = tmp_path / "clean.mcap"
+    simulate_to("kinect-line", log, fmt="mcap", seed=1, duration_s=3.0, options=dict(
+        SMALL, sigma_q_per_m="0", disparity_step_per_m="0", slip_std="0", scale_std="0"))
+    run_ok(log, tmp_path / "out", "--filter", "iekf", "--no-plots")
+    d_pos, d_yaw = position_yaw_errors(tmp_path / "out")
+    assert d_pos.max() < 0.01 and np.degrees(d_yaw.max()) < 0.3
+
+
+# --- variants of the short log -----------------------------------------------------------------
+
+
+@pytest.mark.parametrize("fmt,name,kw", [("ros1", "short.bag", {}),
+                                         ("ros2", "short2", {"ros2_storage": "sqlite3"})])
+def test_same_result_in_every_container(short_sim, short_dir: Path, short_iekf: Path,
+                                        fmt: str, name: str, kw: dict) -> None:
+    log = write_log(short_dir / name, short_sim[0], fmt, **kw)
+    out = short_dir / f"out_{fmt}"
+    run_ok(log, out, "--filter", "iekf", "--no-plots", "--map", short_dir / "map.ply")
+    same = ("trajectory_iekf.tum", "covariance_iekf.npz", "gains_iekf.npz", "icp_diagnostics.csv",
+            "ground_truth.tum")
+    for f in same:
+        assert (out / f).read_bytes() == (short_iekf / f).read_bytes(), f
+
+
+def test_filter_iekf_writes_only_iekf_files(short_iekf: Path) -> None:
+    m = json.loads((short_iekf / "manifest.json").read_text())
+    assert m["filters"] == ["iekf"]
+    names = set(file_bytes(short_iekf))
+    assert {"trajectory_iekf.tum", "covariance_iekf.npz", "gains_iekf.npz"} <= names
+    assert not [n for n in names if "mekf" in n] and not [n for n in names if n.startswith("plots")]
+    with open(short_iekf / "result.mcap", "rb") as f:
+        topics = {c.topic for c in make_reader(f).get_summary().channels.values()}
+    assert topics == {"/scanloc/iekf/pose", "/scanloc/iekf/path"}
+
+
+def test_map_from_first_scan(short_mcap: Path, short_dir: Path) -> None:
+    out = short_dir / "out_first"
+    m = run_ok(short_mcap, out, "--map-from-first-scan", "--filter", "iekf", "--no-plots")
+    assert m["map"] == {"source": "first scan"}
+    assert m["counts"]["map_versions"] >= 1
+    diag = pd.read_csv(out / "icp_diagnostics.csv")
+    assert diag["used"].iloc[0] == 0 and diag["map_version"].iloc[0] == 0  # it built the map
+    assert m["counts"]["scans_used"] == m["counts"]["scans"] - 1
+    d_pos, _ = position_yaw_errors(out)
+    assert d_pos.max() < 0.03
+
+
+def test_paper_preset_in_manifest_and_iterations(short_mcap: Path, short_dir: Path) -> None:
+    out = short_dir / "out_paper"
+    m = run_ok(short_mcap, out, "--preset", "paper", "--filter", "iekf", "--no-plots",
+               "--map", short_dir / "map.ply")
+    icp = m["config"]["icp"]
+    assert icp["max_iterations"] == 25
+    assert icp["stop_rotation_rad"] is None and icp["stop_translation_m"] is None
+    assert icp["n_pairs"] == 3000 and icp["sampling"] == "normal_space"
+    diag = pd.read_csv(out / "icp_diagnostics.csv")
+    assert (diag.loc[diag["used"] == 1, "iterations"] == 25).all()  # no early stop
+
+
+def test_log_without_odometry_runs_constant_velocity(short_sim, short_dir: Path) -> None:
+    msgs = [m for m in short_sim[0] if m[0] not in ("/odom", "/wheel_encoders")]
+    log = write_log(short_dir / "handheld.mcap", msgs)
+    out = short_dir / "out_handheld"
+    m = run_ok(log, out, "--no-plots", "--map", short_dir / "map.ply")
+    assert m["odometry_source"] == "none"
+    assert any(n.startswith("no odometry: constant-velocity prediction") for n in m["notes"])
+    assert m["counts"]["odometry_steps"] == 0
+    for name in ("iekf", "mekf"):
+        assert read_tum(out / f"trajectory_{name}.tum").meta["odometry"] == "none"
+        assert position_yaw_errors(out, name)[0].max() < 0.03
+
+
+def test_depth_as_organized_cloud_matches_depth_image(tmp_path: Path, short_dir: Path,
+                                                      short_iekf: Path) -> None:
+    log = indoor.make_line(2, 1.5, **SMALL, depth_as="points")
+    msgs = list(log.messages)
+    assert "/camera/depth/points" in {t for t, _, _ in msgs} and DEPTH not in {t for t, _, _ in msgs}
+    path = write_log(tmp_path / "points.mcap", msgs)
+    m = run_ok(path, tmp_path / "out", "--filter", "iekf", "--no-plots", "--map",
+               short_dir / "map.ply")
+    assert m["roles"]["depth_points"] == "/camera/depth/points" and "depth_image" not in m["roles"]
+    pts, img = read_tum(tmp_path / "out" / "trajectory_iekf.tum"), read_tum(short_iekf / "trajectory_iekf.tum")
+    np.testing.assert_array_equal(pts.t_ns, img.t_ns)
+    assert np.linalg.norm(pts.xyz - img.xyz, axis=1).max() < 0.005
+    assert position_yaw_errors(tmp_path / "out")[0].max() < 0.03
+
+
+# --- bad input ---------------------------------------------------------------------------------
+
+
+def one_line_error(res: Any, code: int, *fragments: str) -> str:
+    assert res.exit_code == code, res.output
+    assert "Traceback" not in res.output
+    lines = [ln for ln in res.output.splitlines() if ln.strip()]
+    errors = [ln for ln in lines if ln.startswith("scanloc: error: ")]
+    assert len(errors) == 1, res.output
+    for frag in fragments:
+        assert frag in errors[0], (frag, errors[0])
+    return errors[0]
+
+
+def _corrupt_depth(messages: list[Message], index: int) -> Callable[[LogWriter], None]:
+    """Write ``messages`` with depth image #index's data cut short (declared size unchanged)."""
+    def write(w: LogWriter) -> None:
+        k = 0
+        for topic, t_ns, rec in messages:
+            if topic == DEPTH:
+                if k == index:
+                    msgtype, fields = encode_record(rec)
+                    fields["data"] = fields["data"][: len(fields["data"]) // 2]
+                    w.write_fields(topic, msgtype, fields, t_ns)
+                    k += 1
+                    continue
+                k += 1
+            w.write(topic, rec, t_ns)
+    return write
+
+
+@pytest.fixture(scope="module")
+def corrupt_log(short_sim, short_dir: Path) -> Path:
+    path = short_dir / "corrupt.mcap"
+    with LogWriter(path, "mcap") as w:
+        _corrupt_depth(short_sim[0], 12)(w)
+    return path
+
+
+def test_missing_log_path_is_a_usage_error(tmp_path: Path) -> None:
+    res = scanloc("run", tmp_path / "nope.mcap", "--pipeline", "icp", "--out", tmp_path / "o")
+    assert res.exit_code == 2 and "nope.mcap" in res.output and "Traceback" not in res.output
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "run's LOG_PATH is click.Path(exists=True): click prints a 4-line usage block instead of "
+    "the one-line `scanloc: error: PATH: no such file or directory` of `scanloc info`"))
+def test_missing_log_path_is_one_line(tmp_path: Path) -> None:
+    res = scanloc("run", tmp_path / "nope.mcap", "--pipeline", "icp", "--out", tmp_path / "o")
+    one_line_error(res, 2, "nope.mcap", "no such file")
+
+
+def test_no_map_given_and_none_beside_the_log(short_mcap: Path, tmp_path: Path) -> None:
+    lone = shutil.copy(short_mcap, tmp_path / "lone.mcap")
+    res = scanloc("run", lone, "--pipeline", "icp", "--out", tmp_path / "o")
+    one_line_error(res, 2, "lone.mcap", "no map given", "--map-from-first-scan", "lone.map.ply")
+    assert not (tmp_path / "o").exists()
+
+
+def test_map_and_map_from_first_scan_exclude_each_other(short_mcap: Path, short_dir: Path,
+                                                        tmp_path: Path) -> None:
+    res = scanloc("run", short_mcap, "--pipeline", "icp", "--out", tmp_path / "o",
+                  "--map", short_dir / "map.ply", "--map-from-first-scan")
+    one_line_error(res, 2, "--map and --map-from-first-scan")
+
+
+def test_unknown_config_keys(short_mcap: Path, short_dir: Path, tmp_path: Path) -> None:
+    base = ["run", short_mcap, "--pipeline", "icp", "--out", tmp_path / "o",
+            "--map", short_dir / "map.ply"]
+    one_line_error(scanloc(*base, "--set", "icp.n_pair=10"), 2, "unknown config key 'icp.n_pair'")
+    (tmp_path / "c.yaml").write_text("icp:\n  delta_m: 0.02\nfilter_kind: iekf\n")
+    one_line_error(scanloc(*base, "--config", tmp_path / "c.yaml"), 2,
+                   "unknown config key 'filter_kind'")
+    assert not (tmp_path / "o").exists()
+
+
+def test_log_without_depth_topic(short_sim, short_dir: Path, tmp_path: Path) -> None:
+    log = write_log(tmp_path / "nodepth.mcap", [m for m in short_sim[0] if "depth" not in m[0]])
+    res = scanloc("run", log, "--pipeline", "icp", "--out", tmp_path / "o",
+                  "--map", short_dir / "map.ply")
+    one_line_error(res, 2, "nodepth.mcap", "no depth topic", "PointCloud2", "16UC1/32FC1 Image",
+                   "CameraInfo")
+    no_info = write_log(tmp_path / "noinfo.mcap",
+                        [m for m in short_sim[0] if m[0] != "/camera/depth/camera_info"])
+    res = scanloc("run", no_info, "--pipeline", "icp", "--out", tmp_path / "o2",
+                  "--map", short_dir / "map.ply")
+    one_line_error(res, 2, DEPTH, "has no CameraInfo topic")
+
+
+def _run_truncated(short_mcap: Path, short_dir: Path, tmp_path: Path) -> Path:
+    """Run on the first 60 % of the short MCAP's bytes; expect a one-line data error."""
+    cut = tmp_path / "cut.mcap"
+    data = short_mcap.read_bytes()
+    cut.write_bytes(data[: len(data) * 6 // 10])
+    res = scanloc("run", cut, "--pipeline", "icp", "--out", tmp_path / "o", "--no-plots",
+                  "--map", short_dir / "map.ply")
+    one_line_error(res, 3, "cut.mcap")
+    return tmp_path / "o"
+
+
+def test_truncated_log_is_a_data_error(short_mcap: Path, short_dir: Path, tmp_path: Path) -> None:
+    _run_truncated(short_mcap, short_dir, tmp_path)
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "the MCAP reader needs the footer/summary (make_reader + get_summary): a truncated "
+    "recording is rejected at open, so nothing before the cut is localized or written"))
+def test_truncated_log_writes_a_partial_result(short_mcap: Path, short_dir: Path,
+                                               tmp_path: Path) -> None:
+    out = _run_truncated(short_mcap, short_dir, tmp_path)
+    assert json.loads((out / "manifest.json").read_text())["status"] == "partial"
+
+
+def test_corrupt_depth_message_writes_a_partial_result(corrupt_log: Path, short_dir: Path,
+                                                       short_iekf: Path, tmp_path: Path) -> None:
+    out = tmp_path / "o"
+    res = scanloc("run", corrupt_log, "--pipeline", "icp", "--filter", "iekf", "--out", out,
+                  "--no-plots", "--map", short_dir / "map.ply")
+    line = one_line_error(res, 3, "corrupt.mcap", f"topic {DEPTH} message #12")
+    m = json.loads((out / "manifest.json").read_text())
+    assert m["status"] == "partial" and m["error"] in line
+    part = (out / "trajectory_iekf.tum").read_text().splitlines()
+    full = (short_iekf / "trajectory_iekf.tum").read_text().splitlines()
+    n_header = sum(ln.startswith("#") for ln in full)
+    assert n_header < len(part) < n_header + 12  # some scans, none from #12 on
+    assert part == full[: len(part)]  # what was processed equals the complete run's start
+    t_ns, _, _ = read_covariances(out / "covariance_iekf.npz")
+    assert len(t_ns) == len(part) - n_header
+
+
+def test_skip_bad_counts_the_corrupt_message(corrupt_log: Path, short_dir: Path,
+                                             short_iekf: Path, tmp_path: Path) -> None:
+    m = run_ok(corrupt_log, tmp_path / "o", "--skip-bad", "--filter", "iekf", "--no-plots",
+               "--map", short_dir / "map.ply")
+    full = json.loads((short_iekf / "manifest.json").read_text())
+    st = m["topics"][DEPTH]
+    assert m["status"] == "complete"
+    assert st["bad"] == 1 and st["read"] == full["topics"][DEPTH]["read"]
+    assert st["used"] == st["read"] - 1 and m["totals"]["bad"] == 1
+    assert m["counts"]["scans"] == full["counts"]["scans"] - 1
+    assert len(read_tum(tmp_path / "o" / "trajectory_iekf.tum")) == full["counts"]["scans"] - 1
+
+
+def test_subprocess_data_error_is_one_line(corrupt_log: Path, short_dir: Path,
+                                           tmp_path: Path) -> None:
+    proc = subprocess.run(
+        [sys.executable, "-m", "scanloc_cli.main", "run", str(corrupt_log), "--pipeline", "icp",
+         "--out", str(tmp_path / "o"), "--no-plots", "--map", str(short_dir / "map.ply")],
+        capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 3, proc.stderr
+    assert proc.stderr.count("\n") == 1 and proc.stderr.startswith("scanloc: error: ")
+    assert f"topic {DEPTH} message #12" in proc.stderr and "Traceback" not in proc.stderr
+    assert json.loads((tmp_path / "o" / "manifest.json").read_text())["status"] == "partial"
+
+
+def test_subprocess_usage_error_is_one_line(short_mcap: Path, tmp_path: Path) -> None:
+    lone = shutil.copy(short_mcap, tmp_path / "lone.mcap")
+    proc = subprocess.run(
+        [sys.executable, "-m", "scanloc_cli.main", "run", str(lone), "--pipeline", "icp",
+         "--out", str(tmp_path / "o")], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 2
+    assert proc.stderr.count("\n") == 1 and "no map given" in proc.stderr
+    assert "Traceback" not in proc.stderr
