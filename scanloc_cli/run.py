@@ -89,7 +89,7 @@ def _prepass(log_path: Path, kwargs: dict, roles: dict[str, str]) -> tuple[Any, 
 
 
 @click.command()
-@click.argument("log_path", type=click.Path(exists=True, path_type=Path))
+@click.argument("log_path", type=click.Path(path_type=Path))  # checked by detect_format: one line
 @click.option("--pipeline", type=click.Choice(["icp"]), required=True,
               help="Estimator to run (icp: point-to-plane ICP + IEKF/MEKF).")
 @click.option("--filter", "filter_name", type=click.Choice(["iekf", "mekf", "both"]), default="both",
@@ -115,8 +115,10 @@ def run(log_path: Path, pipeline: str, filter_name: str, map_path: Path | None,
 
     Output files are listed in the README (section "scanloc run outputs").
     """
-    from formats.logreader import open_log
+    from formats.logreader import detect_format, open_log
     from pipelines.icp.runner import DEPTH_ROLES, IcpRun
+
+    detect_format(log_path)  # missing path / unknown format: a one-line usage error, first
 
     started = time.perf_counter()
     started_utc = datetime.now(timezone.utc).isoformat(timespec="seconds")
