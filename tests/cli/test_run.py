@@ -405,17 +405,13 @@ def corrupt_log(short_sim, short_dir: Path) -> Path:
     return path
 
 
-def test_missing_log_path_is_a_usage_error(tmp_path: Path) -> None:
-    res = scanloc("run", tmp_path / "nope.mcap", "--pipeline", "icp", "--out", tmp_path / "o")
-    assert res.exit_code == 2 and "nope.mcap" in res.output and "Traceback" not in res.output
-
-
-@pytest.mark.xfail(strict=True, reason=(
-    "run's LOG_PATH is click.Path(exists=True): click prints a 4-line usage block instead of "
-    "the one-line `scanloc: error: PATH: no such file or directory` of `scanloc info`"))
 def test_missing_log_path_is_one_line(tmp_path: Path) -> None:
     res = scanloc("run", tmp_path / "nope.mcap", "--pipeline", "icp", "--out", tmp_path / "o")
     one_line_error(res, 2, "nope.mcap", "no such file")
+    (tmp_path / "notes.mcap").write_text("not a log\n")
+    res = scanloc("run", tmp_path / "notes.mcap", "--pipeline", "icp", "--out", tmp_path / "o")
+    one_line_error(res, 2, "notes.mcap", "unknown log format")
+    assert not (tmp_path / "o").exists()
 
 
 def test_no_map_given_and_none_beside_the_log(short_mcap: Path, tmp_path: Path) -> None:
