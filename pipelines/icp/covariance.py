@@ -11,7 +11,7 @@ Two models (paper §III-C), selected by ``IcpConfig.covariance_method``:
 after scaling rotations by a length L (the cloud's RMS radius about the solve-frame origin):
 ``A_s = D A D`` with ``D = diag(I/L, I)``; an eigen-direction with eigenvalue below
 ``degeneracy_rel_eig`` of the largest is unobservable. The information ``A / scale`` is returned
-as is (it may be singular); the covariance is the pseudo-inverse on the observable directions
+restricted to the observable directions (it may be singular); the covariance is the pseudo-inverse on the observable directions
 plus ``unobservable_variance`` along the unobservable ones, so it is finite, positive definite and
 invertible — never NaN.
 """
@@ -31,7 +31,8 @@ class IcpCovariance:
 
     Attributes:
         cov: ``(6, 6)`` finite positive-definite covariance, rad² / m².
-        info: ``(6, 6)`` information (inverse covariance on the observable part), may be singular.
+        info: ``(6, 6)`` information ``A / scale`` restricted to the observable directions (zero
+            along unobservable ones), may be singular.
         eigenvalues: ``(6,)`` ascending eigenvalues of the length-scaled normal matrix ``A_s``.
         degenerate: True when at least one direction is unobservable.
         unobservable: ``(k, 6)`` unit directions (rotation, translation) not constrained by the scene.
@@ -123,9 +124,13 @@ def icp_covariance(
     dirs = (V[:, ~observable] * d[:, None]).T
     if dirs.shape[0]:
         dirs = dirs / np.linalg.norm(dirs, axis=1, keepdims=True)
+    # information on the observable directions only: a direction judged unobservable gives no
+    # information at all (its tiny eigenvalue times a large innovation would still pull the state)
+    info_s = (V * np.where(observable, lam / scale, 0.0)) @ V.T
+    info = _sym(info_s / d[:, None] / d[None, :])
     return IcpCovariance(
         cov=cov,
-        info=_sym(A / scale),
+        info=info,
         eigenvalues=lam,
         degenerate=bool(np.any(~observable)),
         unobservable=dirs,

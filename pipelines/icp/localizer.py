@@ -52,7 +52,9 @@ class IcpRunConfig:
         initial_pose_xyz_rpy: initial pose (m, rad) when the log has no ground truth to start from.
         camera_xyz_rpy: ``T_body_sensor`` (m, rad: roll, pitch, yaw of the optical frame) used when
             the log has no ``/tf_static`` from the body to the depth frame.
-        aggregate_map: add scans with enough novel content to the map (``icp.novelty_*``).
+        aggregate_map: add scans with enough novel content to the map (``icp.novelty_*``):
+            ``auto`` only when the map is built from the first scan (a prior map is trusted as
+            given: a sparse prior map would make every scan look novel), ``always`` or ``never``.
         seed: seed of the random point sampling (results are deterministic for a seed).
     """
 
@@ -68,12 +70,14 @@ class IcpRunConfig:
     initial_pose_xyz_rpy: tuple[float, float, float, float, float, float] = (0.0,) * 6
     camera_xyz_rpy: tuple[float, float, float, float, float, float] = (
         0.0, 0.0, 0.0, -np.pi / 2, 0.0, -np.pi / 2)
-    aggregate_map: bool = True
+    aggregate_map: str = "auto"
     seed: int = 0
 
     def __post_init__(self) -> None:
         if self.odometry not in ODOMETRY_SOURCES:
             raise ConfigError(f"odometry: expected one of {list(ODOMETRY_SOURCES)}, got {self.odometry!r}")
+        if self.aggregate_map not in ("auto", "always", "never"):
+            raise ConfigError(f"aggregate_map: expected 'auto', 'always' or 'never', got {self.aggregate_map!r}")
         if self.prealign not in ("shared", "per_filter"):
             raise ConfigError(f"prealign: expected 'shared' or 'per_filter', got {self.prealign!r}")
         for name in ("initial_sigma_rot_rad", "initial_sigma_yaw_rad", "initial_sigma_pos_m"):
@@ -164,6 +168,7 @@ class IcpLocalizer:
         self.cfg = cfg
         self.T_body_sensor = np.asarray(T_body_sensor, dtype=np.float64)
         self.map = prior_map
+        self.aggregate = cfg.aggregate_map == "always" or (cfg.aggregate_map == "auto" and prior_map is None)
         self.rng = np.random.default_rng(cfg.seed)
         self.have_odometry = have_odometry
         T0 = np.array(T_world_body0, dtype=np.float64)
@@ -283,7 +288,7 @@ class IcpLocalizer:
             self._record(name, t_ns)
         if used_any:
             self.counts["scans_used"] += 1
-            if self.cfg.aggregate_map:
+            if self.aggregate:
                 self._maybe_aggregate(xyz, points)
         else:
             self.counts["scans_too_few_pairs"] += 1
