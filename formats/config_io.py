@@ -21,6 +21,7 @@ import yaml
 from formats.errors import ConfigError
 
 C = TypeVar("C")
+NONE_WORDS = ("none", "null")  # how an unset optional value is spelled in TOML (which has no null)
 
 
 def load_config_file(path: str | Path) -> dict[str, Any]:
@@ -73,7 +74,7 @@ def _coerce(value: Any, hint: Any, key: str) -> Any:
         return build_config(hint, value, _prefix=key + ".")
     if origin in (typing.Union, types.UnionType):
         args = typing.get_args(hint)
-        if value is None and type(None) in args:
+        if type(None) in args and (value is None or (isinstance(value, str) and value.lower() in NONE_WORDS)):
             return None
         errors = []
         for arg in args:
@@ -182,14 +183,12 @@ def _toml_value(v: Any) -> str:
     if isinstance(v, list):
         return "[" + ", ".join(_toml_value(x) for x in v) + "]"
     if v is None:
-        raise ConfigError("config values of None cannot be written as TOML; use YAML or JSON")
+        return '"none"'
     raise ConfigError(f"cannot write {type(v).__name__} as TOML")
 
 
 def _to_toml(data: Mapping[str, Any], prefix: str = "") -> str:
-    lines = [f"{k} = {_toml_value(v)}" for k, v in data.items()
-             if not isinstance(v, Mapping) and v is not None]
-    lines += [f"# {k} = (unset)" for k, v in data.items() if v is None]
+    lines = [f"{k} = {_toml_value(v)}" for k, v in data.items() if not isinstance(v, Mapping)]
     text = "\n".join(lines) + ("\n" if lines else "")
     for k, v in data.items():
         if isinstance(v, Mapping):

@@ -55,6 +55,11 @@ class LazyGroup(click.Group):
                 raise
             click.echo("scanloc: interrupted", err=True)
             ctx.exit(130)
+        except click.UsageError as err:  # bad option or argument: one line, exit 2
+            if debug:
+                raise
+            click.echo(f"scanloc: error: {err.format_message()}", err=True)
+            ctx.exit(2)
         except (click.ClickException, click.exceptions.Exit, click.Abort):
             raise
         except Exception as err:  # a bug: one line unless --debug

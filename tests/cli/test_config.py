@@ -77,10 +77,6 @@ def test_paper_json_fed_back_keeps_the_paper_settings(tmp_path: Path) -> None:
     assert show("--config", tmp_path / "p.json", "--format", "json") == text
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "TOML has no null: dump_config writes `# stop_rotation_rad = (unset)` for None, so the "
-    "paper preset's TOML (also run's config.toml) read back with --config silently gets the "
-    "default convergence stop"))
 def test_paper_toml_fed_back_keeps_the_paper_settings(tmp_path: Path) -> None:
     text = show("--preset", "paper")
     (tmp_path / "p.toml").write_text(text)
@@ -111,3 +107,8 @@ def test_bad_values_and_presets(tmp_path: Path) -> None:
     assert "no preset 'fast'" in _error("--preset", "fast")
     (tmp_path / "broken.toml").write_text("[icp\n")
     assert "broken.toml: invalid configuration" in _error("--config", tmp_path / "broken.toml")
+
+
+def test_missing_config_file_is_one_line_usage_error(tmp_path: Path) -> None:
+    line = _error("--config", tmp_path / "absent.toml")
+    assert "absent.toml" in line and "does not exist" in line
