@@ -33,7 +33,7 @@ import yaml
 import zstandard
 from mcap.data_stream import ReadDataStream
 from mcap.exceptions import McapError
-from mcap.reader import make_reader
+from mcap.reader import NonSeekingReader, make_reader
 from mcap.records import MessageIndex
 from mcap_ros1.decoder import DecoderFactory as Ros1DecoderFactory
 from mcap_ros2.decoder import DecoderFactory as Ros2DecoderFactory
@@ -157,12 +157,17 @@ class _McapBackend:
     def __init__(self, path: Path) -> None:
         self.path = path
         self._file = path.open("rb")
+        self.cut_short: str | None = None  # why the summary is unusable (a recording cut short)
         try:
             self._reader = make_reader(self._file, validate_crcs=True)
             self._summary = self._reader.get_summary()
         except CONTAINER_ERRORS as err:
-            self._file.close()
-            raise LogFormatError(path, f"unreadable MCAP: {_describe(err)}") from err
+            # No readable footer/summary (e.g. a recording cut short): read the records front to
+            # back instead, so everything before the damage is still usable; iteration then
+            # stops with a LogFormatError where the file ends.
+            self.cut_short = _describe(err)
+            self._summary = None
+            self._reader = None
         self._factories = [Ros2DecoderFactory(), Ros1DecoderFactory()]
         self._decoders: dict[int, Callable[[bytes], Any]] = {}
 
@@ -183,13 +188,26 @@ class _McapBackend:
                                  int(stats.get(cid, 0)), first, last))
         return sorted(out, key=lambda t: t.name)
 
+    def _records(self, topics: list[str] | None, log_time_order: bool) -> Iterator[Any]:
+        if self._reader is not None:
+            yield from self._reader.iter_messages(topics=topics, log_time_order=log_time_order)
+            return
+        with self.path.open("rb") as f:  # streaming: a fresh pass over the file's records
+            yield from NonSeekingReader(f, validate_crcs=True).iter_messages(
+                topics=topics, log_time_order=False)
+
     def _scan_topics(self) -> list[TopicInfo]:
         acc: dict[str, list[Any]] = {}
-        for schema, channel, message in self._reader.iter_messages(log_time_order=False):
-            t = int(message.log_time)
-            a = acc.setdefault(channel.topic, [schema.name if schema else "", 0, t, t])
-            a[1] += 1
-            a[2], a[3] = min(a[2], t), max(a[3], t)
+        try:
+            for schema, channel, message in self._records(None, log_time_order=False):
+                t = int(message.log_time)
+                a = acc.setdefault(channel.topic, [schema.name if schema else "", 0, t, t])
+                a[1] += 1
+                a[2], a[3] = min(a[2], t), max(a[3], t)
+        except CONTAINER_ERRORS as err:
+            if self.cut_short is None or not acc:
+                raise LogFormatError(self.path, f"unreadable MCAP: {_describe(err)}") from err
+            # topics of the readable part; reading the messages reports the damage
         return [TopicInfo(k, normalize_msgtype(v[0]), v[1], v[2], v[3])
                 for k, v in sorted(acc.items())]
 
@@ -206,8 +224,7 @@ class _McapBackend:
         return fn
 
     def iter_raw(self, topics: set[str] | None) -> Iterator[RawItem]:
-        it = self._reader.iter_messages(topics=sorted(topics) if topics else None,
-                                        log_time_order=True)
+        it = self._records(sorted(topics) if topics else None, log_time_order=True)
         for schema, channel, message in it:
             data = message.data
             yield channel.topic, int(message.log_time), (
@@ -342,6 +359,14 @@ class Log:
 
     def close(self) -> None:
         self._backend.close()
+
+    @property
+    def damage(self) -> str | None:
+        """Why the container's index is unusable (an MCAP cut short), else ``None``.
+
+        Such a log is read front to back; its topics are those of the readable part.
+        """
+        return getattr(self._backend, "cut_short", None)
 
     @property
     def topics(self) -> list[TopicInfo]:

@@ -8,6 +8,7 @@ from typing import Any
 
 import click
 
+from formats.errors import LogFormatError
 from formats.logreader import Log, open_log
 from formats.roles import ROLES, assign_all
 from scanloc_cli.options import log_options, open_log_kwargs
@@ -84,4 +85,8 @@ def info(log_path: Path, as_json: bool, **params: Any) -> None:
     kwargs = open_log_kwargs(params)
     with open_log(log_path, topic_overrides=kwargs["topic_overrides"]) as log:
         doc = summarize(log)
+        damage = log.damage
     click.echo(json.dumps(doc, indent=2) if as_json else _table(doc))
+    if damage is not None:  # the table shows the readable part; the exit code says it is damaged
+        raise LogFormatError(log_path, f"index unreadable ({damage}); the topics above are "
+                                       "those of the readable part")

@@ -25,6 +25,7 @@ If the log turns out bad part-way (or on Ctrl-C), what was computed until then i
 
 from __future__ import annotations
 
+import contextlib
 import shlex
 import sys
 import time
@@ -77,14 +78,18 @@ def _prepass(log_path: Path, kwargs: dict, roles: dict[str, str]) -> tuple[Any, 
     initial = None
     stats: dict = {}
     with open_log(log_path, **kwargs) as log:
+        # a damaged log is reported by the main pass, after what precedes the damage was used
+        with contextlib.suppress(DataError):
+            if "tf_static" in roles:
+                for m in log.messages({"tf_static": roles["tf_static"]}):
+                    tf.add(m.record)
         if "tf_static" in roles:
-            for m in log.messages({"tf_static": roles["tf_static"]}):
-                tf.add(m.record)
             stats[roles["tf_static"]] = log.stats[roles["tf_static"]].as_dict()
-        if "ground_truth" in roles:
-            for m in log.messages({"ground_truth": roles["ground_truth"]}):
-                initial = (m.t_ns, pose_matrix(m.record), m.record.header.frame_id)
-                break
+        with contextlib.suppress(DataError):
+            if "ground_truth" in roles:
+                for m in log.messages({"ground_truth": roles["ground_truth"]}):
+                    initial = (m.t_ns, pose_matrix(m.record), m.record.header.frame_id)
+                    break
     return tf, initial, stats
 
 

@@ -466,13 +466,21 @@ def test_truncated_log_is_a_data_error(short_mcap: Path, short_dir: Path, tmp_pa
     _run_truncated(short_mcap, short_dir, tmp_path)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "the MCAP reader needs the footer/summary (make_reader + get_summary): a truncated "
-    "recording is rejected at open, so nothing before the cut is localized or written"))
-def test_truncated_log_writes_a_partial_result(short_mcap: Path, short_dir: Path,
-                                               tmp_path: Path) -> None:
-    out = _run_truncated(short_mcap, short_dir, tmp_path)
-    assert json.loads((out / "manifest.json").read_text())["status"] == "partial"
+def test_truncated_log_writes_a_partial_result(tmp_path: Path) -> None:
+    """A recording cut short (no MCAP footer/summary): the chunks before the cut are localized,
+    written with status partial, and the run still ends with a one-line data error."""
+    sample = Path(__file__).resolve().parents[2] / "sample_logs"
+    cut = tmp_path / "cut.mcap"
+    data = (sample / "kinect-line.mcap").read_bytes()
+    cut.write_bytes(data[: len(data) * 6 // 10])
+    out = tmp_path / "o"
+    res = scanloc("run", cut, "--pipeline", "icp", "--filter", "iekf", "--out", out,
+                  "--no-plots", "--map", sample / "kinect-line.map.ply")
+    one_line_error(res, 3, "cut.mcap")
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["status"] == "partial" and "cut.mcap" in manifest["error"]
+    n = len(read_tum(out / "trajectory_iekf.tum"))
+    assert 10 < n < 141  # some scans before the cut, not the whole 14 s log
 
 
 def test_corrupt_depth_message_writes_a_partial_result(corrupt_log: Path, short_dir: Path,
