@@ -174,10 +174,10 @@ def core_benchmark(log_path: Path, n_scans: int, seed: int) -> dict[str, Any]:
         o3d.geometry.KDTreeFlann(o3d_target)
         o3d_tree_ms.append((time.perf_counter() - t0) * 1e3)
     est = o3d.pipelines.registration.TransformationEstimationPointToPlane()
-    crit = o3d.pipelines.registration.ICPConvergenceCriteria(
-        relative_fitness=0.0, relative_rmse=0.0, max_iteration=cfg.max_iterations)
+    crit, crit1 = (o3d.pipelines.registration.ICPConvergenceCriteria(
+        relative_fitness=0.0, relative_rmse=0.0, max_iteration=k) for k in (cfg.max_iterations, 1))
     scans = scan_inputs(log_path, n_scans, cfg, seed)
-    ours_ms, o3d_ms, err_ours, err_o3d, pairs = [], [], [], [], []
+    ours_ms, o3d_ms, o3d1_ms, err_ours, err_o3d, pairs = [], [], [], [], [], []
     for s in scans:
         t0 = time.perf_counter()
         res = register(s["points"], s["normals"], target, s["T0"], cfg)
@@ -187,6 +187,9 @@ def core_benchmark(log_path: Path, n_scans: int, seed: int) -> dict[str, Any]:
         ref = o3d.pipelines.registration.registration_icp(
             src, o3d_target, cfg.reject_distance_m, s["T0"], est, crit)
         o3d_ms.append((time.perf_counter() - t0) * 1e3)
+        t0 = time.perf_counter()  # one iteration: the call's fixed cost (its k-d tree) + 1 iteration
+        o3d.pipelines.registration.registration_icp(src, o3d_target, cfg.reject_distance_m, s["T0"], est, crit1)
+        o3d1_ms.append((time.perf_counter() - t0) * 1e3)
         err_ours.append(_pose_error(res.T_target_source, s["T_true"]))
         err_o3d.append(_pose_error(np.asarray(ref.transformation), s["T_true"]))
         pairs.append(res.n_kept)
@@ -198,6 +201,10 @@ def core_benchmark(log_path: Path, n_scans: int, seed: int) -> dict[str, Any]:
         "preprocess_ms": _stats([s["preprocess_ms"] for s in scans]),
         "ours_ms": _stats(ours_ms), "open3d_ms": _stats(o3d_ms),
         "ratio_ours_over_open3d_median": float(np.median(ours_ms) / np.median(o3d_ms)),
+        "open3d_1_iteration_ms": _stats(o3d1_ms),
+        # per iteration, Open3D's own k-d tree build excluded: (25-iteration call - 1-iteration call) / 24
+        "ours_per_iteration_ms": float(np.median(ours_ms)) / cfg.max_iterations,
+        "open3d_per_iteration_ms": float(np.median(np.subtract(o3d_ms, o3d1_ms))) / (cfg.max_iterations - 1),
         "ours_error_mm_deg_max": [max(e[0] for e in err_ours), max(e[1] for e in err_ours)],
         "open3d_error_mm_deg_max": [max(e[0] for e in err_o3d), max(e[1] for e in err_o3d)],
         "open3d_version": o3d.__version__, "cpu_count": os.cpu_count(),
@@ -207,11 +214,27 @@ def core_benchmark(log_path: Path, n_scans: int, seed: int) -> dict[str, Any]:
 
 # --- child: one whole run in a fresh interpreter ---------------------------------------------
 
+def _proc_status_mib(key: str) -> float | None:
+    """``VmRSS`` / ``VmHWM`` of this process in MiB (Linux ``/proc``; ``None`` elsewhere)."""
+    status = Path("/proc/self/status")
+    if not status.exists():
+        return None
+    line = next(ln for ln in status.read_text().splitlines() if ln.startswith(key + ":"))
+    return int(line.split()[1]) / 1024.0
+
+
 def _peak_rss_mib() -> float:
+    """Peak RSS of this interpreter since it started.
+
+    ``getrusage``'s ``ru_maxrss`` survives ``exec`` on Linux, so a child forked from a large parent
+    reports the parent's size; ``VmHWM`` belongs to the new address space and is used when present.
+    """
+    hwm = _proc_status_mib("VmHWM")
+    if hwm is not None:
+        return hwm
     import resource
 
-    kib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss  # KiB on Linux, bytes on macOS
-    return kib / 2**20 if sys.platform == "darwin" else kib / 1024.0
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20  # bytes on macOS
 
 
 def stage_seconds(stats: Any) -> dict[str, float]:
@@ -265,7 +288,7 @@ def child(mode: str, log_path: Path, out_dir: Path, preset: str, plots: bool) ->
     if prof is not None:
         result["stages_s"] = stage_seconds(pstats.Stats(prof))
     manifest = json.loads((out_dir / "manifest.json").read_text(encoding="utf-8"))
-    result.update(max_rss_mib=_peak_rss_mib(), cpu_s=_cpu_s(), scans=manifest["counts"]["scans"],
+    result.update(max_rss_mib=_peak_rss_mib(), rss_end_mib=_proc_status_mib("VmRSS"), cpu_s=_cpu_s(), scans=manifest["counts"]["scans"],
                   map_points=manifest["map"].get("points_used"))
     return result
 
@@ -310,6 +333,7 @@ def memory_benchmark(logs: list[tuple[float, Path]], work: Path, plots: bool) ->
         out = work / "runs" / f"{log.stem}_memory"
         timed, traced = _spawn("time", log, out, plots), _spawn("trace", log, out, plots)
         rows.append({"duration_s": duration, "scans": timed["scans"], "max_rss_mib": timed["max_rss_mib"],
+                     "rss_end_mib": timed["rss_end_mib"],
                      "tracemalloc_peak_mib": traced["tracemalloc_peak_mib"],
                      "tracemalloc_end_mib": traced["tracemalloc_end_mib"],
                      "real_time_factor": duration / timed["process_wall_s"]})
@@ -341,7 +365,9 @@ def report(doc: dict[str, Any]) -> None:
          f"{c['open3d_error_mm_deg_max'][0]:.1f}", f"{c['open3d_error_mm_deg_max'][1]:.2f}")])
     print(f"ratio ours/open3d (median) {c['ratio_ours_over_open3d_median']:.2f}; open3d k-d tree build "
           f"{c['open3d_tree_build_ms']:.0f} ms of each call; ours built once: {c['map_tree_build_ms']:.0f} ms; "
-          f"scan preprocessing median {c['preprocess_ms']['median']:.1f} ms\n")
+          f"scan preprocessing median {c['preprocess_ms']['median']:.1f} ms")
+    print(f"per iteration without Open3D's tree build: ours {c['ours_per_iteration_ms']:.2f} ms, open3d "
+          f"{c['open3d_per_iteration_ms']:.2f} ms (25- minus 1-iteration call, / 24)\n")
     print("2. whole `scanloc run` (process wall time; stage shares from a profiled run; "
           f"load average {doc['load_average_1min']:.1f} on {os.cpu_count()} cores)")
     stages = (*STAGES, "other")
@@ -354,8 +380,9 @@ def report(doc: dict[str, Any]) -> None:
             for r in doc["runs"]])
     m = doc["memory"]
     print(f"3. memory of a default run, {doc['plan']['memory_size']}")
-    _table(("log s", "scans", "max RSS MiB", "tracemalloc peak MiB", "end MiB", "RTF"),
-           [(f"{r['duration_s']:g}", r["scans"], f"{r['max_rss_mib']:.0f}", f"{r['tracemalloc_peak_mib']:.1f}",
+    _table(("log s", "scans", "max RSS MiB", "end RSS MiB", "tracemalloc peak MiB", "end MiB", "RTF"),
+           [(f"{r['duration_s']:g}", r["scans"], f"{r['max_rss_mib']:.0f}", f"{r['rss_end_mib'] or float('nan'):.0f}",
+             f"{r['tracemalloc_peak_mib']:.1f}",
              f"{r['tracemalloc_end_mib']:.1f}", f"{r['real_time_factor']:.2f}") for r in m["rows"]])
     print(f"growth per scan: RSS {m['rss_growth_kib_per_scan']:.1f} KiB, "
           f"tracemalloc peak {m['tracemalloc_growth_kib_per_scan']:.1f} KiB")
