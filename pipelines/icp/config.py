@@ -36,9 +36,12 @@ class IcpConfig:
         min_pairs: fewer kept pairs than this -> the scan is not used as a measurement.
         kdtree_workers: threads for ``cKDTree.query`` (-1 = all cores; 1 is faster for 3000
             queries, where starting threads costs more than it saves).
-        covariance_method: ``"eq14"`` (``δ² N/N_p A⁻¹``, paper) or ``"hessian"`` (``σ² A⁻¹``).
+        covariance_method: ``"eq14"`` (``δ² N/N_p A⁻¹``, paper; :meth:`paper`) or ``"hessian"``
+            (``σ² A⁻¹``, default: calibrated on the simulated Kinect, whose depth errors are
+            independent per pixel — see ``docs/icp.md``, "Consistency").
         delta_m: δ of eq. 14, the correlated depth-resolution error (paper: about 1 cm).
-        sigma_m: σ of the Hessian method, the independent point noise.
+        sigma_m: σ of the Hessian method, the independent point noise (default 14 mm: the
+            value that makes the filters' ANEES consistent on ``kinect-circle``).
         degeneracy_rel_eig: an eigen-direction of A (after scaling rotations by the cloud's RMS
             radius) whose eigenvalue is below this fraction of the largest is unobservable.
         unobservable_variance: variance given along unobservable directions (rad² or m²): huge but
@@ -46,9 +49,12 @@ class IcpConfig:
         map_voxel_m: voxel size of the map (and of points added to it).
         novelty_distance_m: a scan point farther than this from the map is "novel".
         novelty_fraction: a scan whose novel fraction exceeds this is aggregated into the map.
-        sigma_mu_x_mps: on-axis forward-speed noise std (paper text ".1": 0.1 m/s, per sample).
-        sigma_omega_z_radps: on-axis yaw-rate noise std (paper text ".2": 0.2 rad/s, per sample).
-        off_axis_ratio: off-axis variances as a fraction of the on-axis ones (paper text ".1").
+        sigma_mu_x_mps: on-axis forward-speed noise std, per sample (paper text ".1": 0.1 or
+            0.01 m/s; :meth:`paper` 0.1; default 0.02).
+        sigma_omega_z_radps: on-axis yaw-rate noise std, per sample (paper text ".2": 0.2 or
+            0.02 rad/s; :meth:`paper` 0.2; default 0.05).
+        off_axis_ratio: off-axis variances as a fraction of the on-axis ones (paper text ".1";
+            :meth:`paper` 0.1; default 1.0: the simulated floor sway needs the full variance).
         odometry_rate_hz: odometry sample rate; turns per-sample stds into noise densities.
         cv_sigma_omega_radps / cv_sigma_mu_mps: constant-velocity prediction (no odometry): std of
             the unknown change of body angular / linear velocity per second (random walk).
@@ -76,17 +82,17 @@ class IcpConfig:
     stop_translation_m: float | None = 1e-6
     min_pairs: int = 30
     kdtree_workers: int = 1
-    covariance_method: str = "eq14"
+    covariance_method: str = "hessian"
     delta_m: float = 0.01
-    sigma_m: float = 0.01
-    degeneracy_rel_eig: float = 1e-4
+    sigma_m: float = 0.014
+    degeneracy_rel_eig: float = 1e-2
     unobservable_variance: float = 1e4
     map_voxel_m: float = 0.02
     novelty_distance_m: float = 0.05
     novelty_fraction: float = 0.3
-    sigma_mu_x_mps: float = 0.1
-    sigma_omega_z_radps: float = 0.2
-    off_axis_ratio: float = 0.1
+    sigma_mu_x_mps: float = 0.02
+    sigma_omega_z_radps: float = 0.05
+    off_axis_ratio: float = 1.0
     odometry_rate_hz: float = 50.0
     cv_sigma_omega_radps: float = 0.5
     cv_sigma_mu_mps: float = 0.5
@@ -115,7 +121,8 @@ class IcpConfig:
 
     @classmethod
     def paper(cls) -> IcpConfig:
-        """The paper's settings: 3000 pairs, normal-space sampling, 0.25 m / 45°, 25 fixed iterations."""
+        """The paper's settings: 3000 pairs, normal-space sampling, 0.25 m / 45°, 25 fixed iterations,
+        eq. 14 covariance with δ = 1 cm, odometry noise σ_µx 0.1 m/s, σ_ωz 0.2 rad/s, off-axis 0.1×."""
         return cls(
             n_pairs=3000,
             sampling="normal_space",
@@ -125,6 +132,11 @@ class IcpConfig:
             stop_rotation_rad=None,
             stop_translation_m=None,
             covariance_method="eq14",
+            delta_m=0.01,
+            degeneracy_rel_eig=1e-4,
+            sigma_mu_x_mps=0.1,
+            sigma_omega_z_radps=0.2,
+            off_axis_ratio=0.1,
         )
 
     def replace(self, **changes: object) -> IcpConfig:
