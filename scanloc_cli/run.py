@@ -266,7 +266,7 @@ def diagnostics_columns(diag: list[Any]) -> dict[str, list[Any]]:
         "n_rejected_distance", "n_rejected_normal", "residual_rms_m", "iterations")}
     cols.update({f"eig_A_{k}": [] for k in range(6)})
     cols.update({f"sigma_{n}": [] for n in names})
-    cols.update({"degenerate": [], "n_unobservable": []})
+    cols.update({"degenerate": [], "n_unobservable": [], "n_weak": []})
     for d in diag:
         for k in ("t_ns", "filter", "used", "map_version", "map_points", "n_candidates", "n_kept",
                   "n_rejected_distance", "n_rejected_normal", "residual_rms_m", "iterations"):
@@ -278,6 +278,7 @@ def diagnostics_columns(diag: list[Any]) -> dict[str, list[Any]]:
             cols[f"sigma_{n}"].append(float(sig[k]))
         cols["degenerate"].append(bool(d.degenerate))
         cols["n_unobservable"].append(int(d.unobservable_body.shape[0]))
+        cols["n_weak"].append(int(d.n_weak))
     return cols
 
 

@@ -44,6 +44,9 @@ class IcpConfig:
             value that makes the filters' ANEES consistent on ``kinect-circle``).
         degeneracy_rel_eig: an eigen-direction of A (after scaling rotations by the cloud's RMS
             radius) whose eigenvalue is below this fraction of the largest is unobservable.
+        weak_rel_eig: directions of A below this fraction of the largest eigenvalue (same
+            scaling) give the filters no information — ICP slides along them by more than its
+            covariance says; ``None``: only unobservable directions (paper).
         unobservable_variance: variance given along unobservable directions (rad² or m²): huge but
             finite, so a covariance can always be written and inverted.
         map_voxel_m: voxel size of the map (and of points added to it).
@@ -85,7 +88,8 @@ class IcpConfig:
     covariance_method: str = "hessian"
     delta_m: float = 0.01
     sigma_m: float = 0.014
-    degeneracy_rel_eig: float = 1e-2
+    degeneracy_rel_eig: float = 1e-4
+    weak_rel_eig: float | None = 1e-2
     unobservable_variance: float = 1e4
     map_voxel_m: float = 0.02
     novelty_distance_m: float = 0.05
@@ -133,7 +137,7 @@ class IcpConfig:
             stop_translation_m=None,
             covariance_method="eq14",
             delta_m=0.01,
-            degeneracy_rel_eig=1e-4,
+            weak_rel_eig=None,
             sigma_mu_x_mps=0.1,
             sigma_omega_z_radps=0.2,
             off_axis_ratio=0.1,

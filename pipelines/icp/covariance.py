@@ -35,6 +35,8 @@ class IcpCovariance:
             along unobservable ones), may be singular.
         eigenvalues: ``(6,)`` ascending eigenvalues of the length-scaled normal matrix ``A_s``.
         degenerate: True when at least one direction is unobservable.
+        n_weak: eigen-directions below the weak threshold (unobservable ones included): ``info``
+            carries no information along them, so a filter leans on its prediction there.
         unobservable: ``(k, 6)`` unit directions (rotation, translation) not constrained by the scene.
         method: ``"hessian"`` or ``"eq14"``.
         scale: the factor multiplying ``A⁻¹`` (σ² or δ² N / N_p), m².
@@ -47,6 +49,7 @@ class IcpCovariance:
     unobservable: np.ndarray
     method: str
     scale: float
+    n_weak: int = 0
 
     def transformed(self, Ad: np.ndarray) -> IcpCovariance:
         """The same uncertainty for the perturbation ``xi' = Ad xi`` (e.g. ``Ad = se3_adjoint(T_body_sensor)``).
@@ -65,6 +68,7 @@ class IcpCovariance:
             unobservable=dirs,
             method=self.method,
             scale=self.scale,
+            n_weak=self.n_weak,
         )
 
 
@@ -83,6 +87,7 @@ def icp_covariance(
     length_scale_m: float = 1.0,
     degeneracy_rel_eig: float = 1e-4,
     unobservable_variance: float = 1e4,
+    weak_rel_eig: float | None = None,
 ) -> IcpCovariance:
     """Covariance of the ICP estimate from its normal matrix ``A = Σ H_iᵀ H_i``.
 
@@ -96,6 +101,9 @@ def icp_covariance(
         length_scale_m: L used to scale rotations when judging degeneracy (RMS point radius).
         degeneracy_rel_eig: relative eigenvalue threshold below which a direction is unobservable.
         unobservable_variance: variance along unobservable directions in scaled units (m²).
+        weak_rel_eig: relative eigenvalue below which a direction gives the filter no information
+            (``info`` zero there; ICP tends to slide along such directions by more than
+            ``scale · A⁻¹`` says). ``None``: the same as ``degeneracy_rel_eig``.
 
     Returns:
         :class:`IcpCovariance` in the frame ``A`` was built in.
@@ -126,7 +134,9 @@ def icp_covariance(
         dirs = dirs / np.linalg.norm(dirs, axis=1, keepdims=True)
     # information on the observable directions only: a direction judged unobservable gives no
     # information at all (its tiny eigenvalue times a large innovation would still pull the state)
-    info_s = (V * np.where(observable, lam / scale, 0.0)) @ V.T
+    weak_rel = degeneracy_rel_eig if weak_rel_eig is None else max(weak_rel_eig, degeneracy_rel_eig)
+    informative = observable & (lam > weak_rel * lam_max)
+    info_s = (V * np.where(informative, lam / scale, 0.0)) @ V.T
     info = _sym(info_s / d[:, None] / d[None, :])
     return IcpCovariance(
         cov=cov,
@@ -136,4 +146,5 @@ def icp_covariance(
         unobservable=dirs,
         method=method,
         scale=float(scale),
+        n_weak=int(np.sum(~informative)),
     )

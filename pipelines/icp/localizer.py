@@ -126,6 +126,7 @@ class ScanDiagnostics:
     cov_body: np.ndarray  # (6, 6) ICP covariance of the body pose (rotation, translation)
     degenerate: bool
     unobservable_body: np.ndarray  # (k, 6)
+    n_weak: int  # directions giving the filter no information (unobservable ones included)
     T_world_body_icp: np.ndarray  # (4, 4) the measured body pose (NaN when no measurement)
 
 
@@ -279,7 +280,7 @@ class IcpLocalizer:
                 meas = self._match(name, points, normals, t_ns)
             if meas.usable:
                 used_any = True
-                if meas.noise.degenerate:
+                if meas.noise.degenerate or meas.noise.n_weak:  # information form: none along weak directions
                     rec = f.update(meas.R_y, meas.p_y, info_nu=meas.noise.info)
                 else:
                     rec = f.update(meas.R_y, meas.p_y, meas.noise.cov)
@@ -307,6 +308,7 @@ class IcpLocalizer:
             residual_rms_m=icp.residual_rms_m, iterations=icp.iterations,
             eigenvalues_A=icp.eigenvalues.copy(), cov_body=meas.noise.cov.copy(),
             degenerate=bool(meas.noise.degenerate), unobservable_body=meas.noise.unobservable.copy(),
+            n_weak=int(meas.noise.n_weak),
             T_world_body_icp=lie.pose(meas.R_y, meas.p_y)))
         return meas
 
@@ -364,4 +366,5 @@ class IcpLocalizer:
             map_points=len(self.map), n_candidates=0, n_kept=0, n_rejected_distance=0,
             n_rejected_normal=0, residual_rms_m=float("nan"), iterations=0, eigenvalues_A=nan6,
             cov_body=np.full((6, 6), np.nan), degenerate=False, unobservable_body=np.zeros((0, 6)),
+            n_weak=0,
             T_world_body_icp=np.full((4, 4), np.nan))

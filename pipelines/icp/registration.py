@@ -198,6 +198,7 @@ def match_scan(
         length_scale_m=icp.length_scale_m,
         degeneracy_rel_eig=cfg.degeneracy_rel_eig,
         unobservable_variance=cfg.unobservable_variance,
+        weak_rel_eig=cfg.weak_rel_eig,
     )
     T_world_body = icp.T_target_source @ lie.pose_inv(T_body_sensor)
     return ScanMeasurement(

@@ -45,7 +45,7 @@ DIAG_COLUMNS = (
      "n_rejected_distance", "n_rejected_normal", "residual_rms_m", "iterations"]
     + [f"eig_A_{k}" for k in range(6)]
     + [f"sigma_{n}" for n in ("roll", "pitch", "yaw", "x", "y", "z")]
-    + ["degenerate", "n_unobservable"])
+    + ["degenerate", "n_unobservable", "n_weak"])
 
 
 def scanloc(*args: str | Path) -> Any:
