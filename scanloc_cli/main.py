@@ -22,7 +22,6 @@ COMMANDS: dict[str, str] = {
     "eval": "scanloc_cli.evaluate:evaluate",
     "simulate": "scanloc_cli.simulate:simulate",
     "config": "scanloc_cli.config:config",
-    "bench": "scanloc_cli.bench:bench",
 }
 
 

@@ -16,7 +16,8 @@ Output folder (``--out DIR``), every file written atomically; NAME is ``iekf`` /
 ``result.mcap``                      PoseWithCovarianceStamped + Path per filter (Foxglove, ROS 2)
 ``config.toml``                      the resolved configuration (``--config`` reads it back)
 ``manifest.json``                    input checksum, configuration, versions, timing, topic counts
-``plots/*.png|pdf``                  overhead view, x/y/z and roll/pitch/yaw vs time, gains, ICP
+``plots/*.png``                      overhead view, x/y/z and roll/pitch/yaw vs time, gains, ICP
+                                     (``--plot-pdf``: PDF too)
 ==================================== ============================================================
 
 If the log turns out bad part-way (or on Ctrl-C), what was computed until then is written with
@@ -112,10 +113,11 @@ def _prepass(log_path: Path, kwargs: dict, roles: dict[str, str]) -> tuple[Any, 
 @click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False, path_type=Path),
               help="Output folder (created if missing).")
 @click.option("--no-plots", is_flag=True, help="Skip the figures.")
+@click.option("--plot-pdf", is_flag=True, help="Write each figure as PDF too (PNG only by default).")
 @log_options
 def run(log_path: Path, pipeline: str, filter_name: str, map_path: Path | None,
         map_from_first_scan: bool, config_file: Path | None, preset: str, sets: tuple[str, ...],
-        out_dir: Path, no_plots: bool, **params: Any) -> None:
+        out_dir: Path, no_plots: bool, plot_pdf: bool, **params: Any) -> None:
     """Localize the robot of LOG_PATH (MCAP, ROS 1 bag, ROS 2 bag folder) and write --out.
 
     Output files are listed in the README (section "scanloc run outputs").
@@ -180,7 +182,8 @@ def run(log_path: Path, pipeline: str, filter_name: str, map_path: Path | None,
     created_by = "scanloc " + " ".join(shlex.quote(a) for a in sys.argv[1:]) if sys.argv else None
     write_outputs(out_dir, result, cfg, log_path=log_path, stats=stats, extra=extra,
                   wall_time_s=time.perf_counter() - started, started_utc=started_utc,
-                  created_by=created_by, plots=not no_plots)
+                  created_by=created_by,
+                  plots=() if no_plots else (("png", "pdf") if plot_pdf else ("png",)))
     if error is not None:
         raise error
     for name in filters:
@@ -192,8 +195,9 @@ def run(log_path: Path, pipeline: str, filter_name: str, map_path: Path | None,
 
 def write_outputs(out_dir: Path, result: Any, cfg: Any, *, log_path: Path, stats: dict,
                   extra: dict, wall_time_s: float, started_utc: str, created_by: str | None,
-                  plots: bool) -> None:
-    """Write every output file of a run into ``out_dir`` (each atomically)."""
+                  plots: tuple[str, ...]) -> None:
+    """Write every output file of a run into ``out_dir`` (each atomically); ``plots``: the
+    figure formats (none: no figures)."""
     from formats.config_io import config_to_dict, dump_config
     from formats.atomic import atomic_write_text
     from formats.covariance_io import write_covariances
@@ -242,7 +246,8 @@ def write_outputs(out_dir: Path, result: Any, cfg: Any, *, log_path: Path, stats
     atomic_write_text(out_dir / "config.toml", dump_config(cfg, "toml"))
     written += ["result.mcap", "config.toml"]
     if plots and any(len(t) for t in trajs.values()):
-        written += [str(p.relative_to(out_dir)) for p in write_plots(out_dir / "plots", result, trajs)]
+        written += [str(p.relative_to(out_dir))
+                    for p in write_plots(out_dir / "plots", result, trajs, plots)]
     extra = dict(extra, outputs=sorted(written + ["manifest.json"]))
     manifest = build_manifest(input_path=log_path, pipeline="icp", config=config_to_dict(cfg),
                               topic_stats=stats, wall_time_s=wall_time_s, extra=extra,
@@ -282,18 +287,19 @@ def diagnostics_columns(diag: list[Any]) -> dict[str, list[Any]]:
     return cols
 
 
-def write_plots(plot_dir: Path, result: Any, trajs: dict) -> list[Path]:
+def write_plots(plot_dir: Path, result: Any, trajs: dict, formats: tuple[str, ...]) -> list[Path]:
     from formats.plots.common import plot_poses
     from formats.plots.icp_plots import plot_gains, plot_icp_diagnostics
 
     plot_dir.mkdir(parents=True, exist_ok=True)
-    written = plot_poses(plot_dir, result.ground_truth, [(n.upper(), t) for n, t in trajs.items()])
+    written = plot_poses(plot_dir, result.ground_truth, [(n.upper(), t) for n, t in trajs.items()],
+                         formats)
     firsts = [int(t.t_ns[0]) for t in trajs.values() if len(t)]
     t0 = min(firsts)
     gains = {n: ((np.array(tr.update_t_ns, dtype=np.int64) - t0) * 1e-9,
                  np.array([u.K for u in tr.updates]).reshape(-1, 6, 6))
              for n, tr in result.tracks.items()}
-    written += plot_gains(plot_dir, gains)
+    written += plot_gains(plot_dir, gains, formats)
     used = [d for d in result.diagnostics if d.n_kept > 0]
     if used:
         first = used[0].filter
@@ -302,5 +308,5 @@ def write_plots(plot_dir: Path, result: Any, trajs: dict) -> list[Path]:
             plot_dir, (np.array([d.t_ns for d in used]) - t0) * 1e-9,
             np.array([d.n_kept for d in used]), np.array([d.residual_rms_m for d in used]),
             np.sqrt(np.array([np.diag(d.cov_body) for d in used])),
-            np.array([d.degenerate for d in used]))
+            np.array([d.degenerate for d in used]), formats)
     return written

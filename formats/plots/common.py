@@ -49,8 +49,8 @@ def seconds(t_ns: np.ndarray, t0_ns: int) -> np.ndarray:
     return (np.asarray(t_ns, dtype=np.int64) - t0_ns) * 1e-9
 
 
-def plot_poses(out: Path, gt: Trajectory | None,
-               named: Sequence[tuple[str, Trajectory]]) -> list[Path]:
+def plot_poses(out: Path, gt: Trajectory | None, named: Sequence[tuple[str, Trajectory]],
+               formats: tuple[str, ...] = ("png", "pdf")) -> list[Path]:
     """Overhead XY view (``trajectories_xy``), x/y/z (``xyz_time``) and roll/pitch/yaw
     (``rpy_time``) against time, each estimate labelled, ground truth dashed when given."""
     firsts = [int(t.t_ns[0]) for _, t in named if len(t)] + ([int(gt.t_ns[0])] if gt is not None and len(gt) else [])
@@ -67,7 +67,7 @@ def plot_poses(out: Path, gt: Trajectory | None,
     ax.set_title("Overhead view")
     ax.legend(loc="best", fontsize="small")
     ax.grid(True, alpha=0.3)
-    written += save_figure(fig, out / "trajectories_xy")
+    written += save_figure(fig, out / "trajectories_xy", formats)
 
     for stem, labels, of in (
         ("xyz_time", ("x [m]", "y [m]", "z [m]"), lambda t: t.xyz),
@@ -84,5 +84,5 @@ def plot_poses(out: Path, gt: Trajectory | None,
             axk.grid(True, alpha=0.3)
         axes[0].legend(loc="best", fontsize="small")
         axes[-1].set_xlabel("time [s]")
-        written += save_figure(fig, out / stem)
+        written += save_figure(fig, out / stem, formats)
     return written

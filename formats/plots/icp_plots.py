@@ -16,7 +16,8 @@ STATE = ("roll", "pitch", "yaw", "x", "y", "z")
 GAIN_STATES = (2, 3, 4)  # the paper plots K[3..5, 3..5] (1-based): yaw, x, y
 
 
-def plot_gains(out: Path, gains: Mapping[str, tuple[np.ndarray, np.ndarray]]) -> list[Path]:
+def plot_gains(out: Path, gains: Mapping[str, tuple[np.ndarray, np.ndarray]],
+               formats: tuple[str, ...] = ("png", "pdf")) -> list[Path]:
     """3×3 panels ``K[i, j]`` for i, j in (yaw, x, y), one line per filter (``gains_yaw_x_y``).
 
     Args:
@@ -38,11 +39,12 @@ def plot_gains(out: Path, gains: Mapping[str, tuple[np.ndarray, np.ndarray]]) ->
     axes[0, 0].legend(loc="best", fontsize="small")
     fig.suptitle("Kalman gains (rows: corrected state, columns: innovation); "
                  "MEKF position rows in the world frame")
-    return save_figure(fig, out / "gains_yaw_x_y")
+    return save_figure(fig, out / "gains_yaw_x_y", formats)
 
 
 def plot_icp_diagnostics(out: Path, t_s: np.ndarray, n_kept: np.ndarray, residual_m: np.ndarray,
-                         sigma: np.ndarray, degenerate: np.ndarray) -> list[Path]:
+                         sigma: np.ndarray, degenerate: np.ndarray,
+                         formats: tuple[str, ...] = ("png", "pdf")) -> list[Path]:
     """Pairs kept, residual RMS and ICP 1σ per body axis against time (``icp_diagnostics``).
 
     Args:
@@ -73,4 +75,4 @@ def plot_icp_diagnostics(out: Path, t_s: np.ndarray, n_kept: np.ndarray, residua
     axes[2].legend(loc="best", fontsize="small")
     axes[3].legend(loc="best", fontsize="small")
     fig.suptitle("ICP per scan (body-frame covariance)")
-    return save_figure(fig, out / "icp_diagnostics")
+    return save_figure(fig, out / "icp_diagnostics", formats)

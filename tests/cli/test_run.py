@@ -94,11 +94,11 @@ def line_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 @pytest.fixture(scope="module")
 def line_run(line_log: Path) -> tuple[Path, list[warnings.WarningMessage]]:
-    """Both filters, plots on: the output folder and the warnings the run raised."""
+    """Both filters, plots on (PNG and PDF): the output folder and the warnings the run raised."""
     out = line_log.parent / "out"
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        run_ok(line_log, out)
+        run_ok(line_log, out, "--plot-pdf")
     return out, list(caught)
 
 
@@ -272,7 +272,7 @@ def test_iekf_tracks_ground_truth(line_run) -> None:
 def test_two_runs_are_byte_identical(line_run, line_log: Path) -> None:
     out, _ = line_run
     again = line_log.parent / "again"
-    m2 = run_ok(line_log, again)
+    m2 = run_ok(line_log, again, "--plot-pdf")
     m1 = json.loads((out / "manifest.json").read_text())
     assert file_bytes(again, skip={"manifest.json"}) == file_bytes(out, skip={"manifest.json"})
     assert strip_volatile(m1) == strip_volatile(m2)
