@@ -10,8 +10,7 @@ Markdown report; ``--json`` also writes every number. Experiments:
 3. ``kinect-corridor``: ICP covariance along vs across the corridor, degeneracy flags, errors;
 4. robustness: final error against initial yaw error (0, 15, 45, 90, 135°) on ``kinect-circle``,
    each filter pre-aligning ICP with its own prediction;
-5. the convergence stop: the default configuration against the paper preset (25 fixed
-   iterations), same logs, same everything else.
+5. the convergence stop: the default configuration against the same with 25 fixed iterations.
 
 Usage: ``python scripts/icp_experiments.py [--out DIR] [--json FILE] [--only 1,2,3,4]``
 """
@@ -34,7 +33,7 @@ SCANLOC = [sys.executable, "-m", "scanloc_cli.main", "-q"]
 
 
 def scanloc(*args: str) -> None:
-    subprocess.run([*SCANLOC, *args], check=True, cwd=ROOT)
+    subprocess.run([*SCANLOC, *args], check=True, cwd=ROOT, stdout=subprocess.DEVNULL)
 
 
 def run_and_eval(log: Path, out: Path, *extra: str) -> dict:
@@ -78,15 +77,21 @@ def corridor(tmp: Path, report: list[str], numbers: dict) -> None:
     # corridor axis = world x; body-frame translation covariance -> world frame
     R = T[ok, :3, :3]
     C = np.einsum("nij,njk,nlk->nil", R, cov[ok, 3:, 3:], R)
-    ratio = C[:, 0, 0] / np.maximum(C[:, 1, 1], C[:, 2, 2])
+    ratio = C[:, 0, 0] / C[:, 1, 1]  # along (x) over across (lateral y)
     deg = d["degenerate"][ok]
+    gains = np.load(out / "gains_iekf.npz")["K"]
+    room = np.load(tmp / "prior_circle" / "gains_iekf.npz")["K"] if (tmp / "prior_circle").exists() else None
     numbers["corridor"] = {"eval": res, "var_along_over_across_median": float(np.median(ratio)),
                            "var_along_over_across_min": float(ratio.min()),
-                           "degenerate_fraction": float(deg.mean())}
+                           "degenerate_fraction": float(deg.mean()),
+                           "iekf_gain_x_x_median": float(np.median(gains[:, 3, 3]))}
     report += ["### Degenerate corridor (`kinect-corridor`)", "",
-               f"ICP covariance along / across the corridor (world x vs max of y, z), per scan: median "
+               f"ICP covariance along / across the corridor (world x over lateral y), per scan: median "
                f"{np.median(ratio):.3g}, minimum {ratio.min():.3g}; degeneracy flag raised on "
-               f"{deg.mean() * 100:.0f} % of scans.", "", HEADER]
+               f"{deg.mean() * 100:.0f} % of scans; IEKF gain K[x, x] median "
+               f"{np.median(gains[:, 3, 3]):.3g}"
+               + (f" (room, `kinect-circle`: {np.median(room[:, 3, 3]):.3g})" if room is not None else "")
+               + " — the filter leans on odometry along the corridor.", "", HEADER]
     report += [row(f"kinect-corridor {f.upper()}", m) for f, m in res.items()] + [""]
 
 
@@ -109,16 +114,19 @@ def robustness(tmp: Path, report: list[str], numbers: dict) -> None:
 
 
 def convergence_stop(tmp: Path, report: list[str], numbers: dict) -> None:
-    report += ["### Convergence stop (default) against 25 fixed iterations (paper preset)", "", HEADER]
+    report += ["### Convergence stop (default) against 25 fixed iterations, all else default", "",
+               HEADER]
     numbers["stop"] = {}
+    fixed = ("--set", "icp.stop_rotation_rad=none", "--set", "icp.stop_translation_m=none")
     for scen in ("line", "circle"):
-        for preset in ("default", "paper"):
-            out = tmp / f"stop_{scen}_{preset}"
-            res = run_and_eval(LOGS[scen], out, "--preset", preset, "--filter", "iekf")
+        for label, extra in (("convergence stop", ()), ("25 fixed iterations", fixed)):
+            out = tmp / f"stop_{scen}_{'fixed' if extra else 'stop'}"
+            res = run_and_eval(LOGS[scen], out, "--filter", "iekf", *extra)
             iters = np.loadtxt(out / "icp_diagnostics.csv", delimiter=",", skiprows=1,
                                usecols=10, ndmin=1)
-            numbers["stop"][f"{scen}_{preset}"] = dict(res, mean_iterations=float(iters.mean()))
-            report.append(row(f"kinect-{scen} IEKF, {preset} (mean {iters.mean():.1f} ICP iterations)",
+            numbers["stop"][f"{scen}_{'fixed' if extra else 'stop'}"] = dict(
+                res, mean_iterations=float(iters.mean()))
+            report.append(row(f"kinect-{scen} IEKF, {label} (mean {iters.mean():.1f} iterations)",
                               res["iekf"]))
     report.append("")
 
