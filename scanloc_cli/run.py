@@ -214,13 +214,9 @@ def write_outputs(out_dir: Path, result: Any, cfg: Any, *, log_path: Path, stats
         write_covariances(out_dir / f"covariance_{name}.npz", traj,
                           extra_meta={"filter": name, "odometry": result.odometry_source})
         tr = result.tracks[name]
-        ups = tr.updates
         write_arrays(out_dir / f"gains_{name}.npz", {
-            "t_ns": np.array(tr.update_t_ns, dtype=np.int64),
-            "K": np.array([u.K for u in ups]).reshape(-1, 6, 6),
-            "innovation": np.array([u.innovation for u in ups]).reshape(-1, 6),
-            "correction": np.array([u.correction for u in ups]).reshape(-1, 6),
-            "P": np.array([u.P for u in ups]).reshape(-1, 6, 6),
+            "t_ns": tr.update_t_ns, "K": tr.K, "innovation": tr.innovation,
+            "correction": tr.correction, "P": tr.P,
             "meta_json": np.array(dumps_canonical({
                 "filter": name, "state_order": ["roll", "pitch", "yaw", "x", "y", "z"],
                 "K_rows": "state correction", "K_columns": "innovation (E_R, E_p)",
@@ -296,9 +292,7 @@ def write_plots(plot_dir: Path, result: Any, trajs: dict, formats: tuple[str, ..
                          formats)
     firsts = [int(t.t_ns[0]) for t in trajs.values() if len(t)]
     t0 = min(firsts)
-    gains = {n: ((np.array(tr.update_t_ns, dtype=np.int64) - t0) * 1e-9,
-                 np.array([u.K for u in tr.updates]).reshape(-1, 6, 6))
-             for n, tr in result.tracks.items()}
+    gains = {n: ((tr.update_t_ns - t0) * 1e-9, tr.K) for n, tr in result.tracks.items()}
     written += plot_gains(plot_dir, gains, formats)
     used = [d for d in result.diagnostics if d.n_kept > 0]
     if used:

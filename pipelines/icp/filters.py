@@ -79,6 +79,7 @@ class _PoseFilter:
     P: np.ndarray
     Q_psd: np.ndarray
     transition: str = "expm"
+    keep_history: bool = True  # False: the caller keeps what it needs (long runs)
     history: list[UpdateRecord] = field(default_factory=list)
 
     def __post_init__(self) -> None:
@@ -148,7 +149,7 @@ class _PoseFilter:
         gain where both exist, and no correction along directions the scan does not constrain.
 
         Returns:
-            the :class:`UpdateRecord`, also appended to ``history``.
+            the :class:`UpdateRecord`, also appended to ``history`` (``keep_history``).
         """
         R_y = _check("R_y", R_y, (3, 3))
         p_y = _check("p_y", p_y, (3,))
@@ -171,7 +172,8 @@ class _PoseFilter:
         self._apply(dx)
         self.P = _sym(P_post)
         rec = UpdateRecord(K=K, innovation=z, correction=dx, P=self.P.copy(), P_body=self.P_body())
-        self.history.append(rec)
+        if self.keep_history:
+            self.history.append(rec)
         return rec
 
 

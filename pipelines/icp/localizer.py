@@ -130,21 +130,61 @@ class ScanDiagnostics:
     T_world_body_icp: np.ndarray  # (4, 4) the measured body pose (NaN when no measurement)
 
 
-@dataclass
-class FilterTrack:
-    """What one filter produced: posterior poses at scan times and each update's gain."""
+class Rows:
+    """An append-only stack of equally shaped rows in one growing array (amortised doubling).
 
-    name: str
-    t_ns: list[int] = field(default_factory=list)
-    T: list[np.ndarray] = field(default_factory=list)
-    P_body: list[np.ndarray] = field(default_factory=list)
-    update_t_ns: list[int] = field(default_factory=list)
-    updates: list[UpdateRecord] = field(default_factory=list)
+    Keeps per-scan results compact: one contiguous block instead of a list of small arrays.
+    """
+
+    def __init__(self, row_shape: tuple[int, ...] = (), dtype: type = np.float64) -> None:
+        self._a = np.empty((16, *row_shape), dtype=dtype)
+        self._n = 0
+
+    def append(self, row: object) -> None:
+        if self._n == self._a.shape[0]:
+            grown = np.empty((2 * self._n, *self._a.shape[1:]), dtype=self._a.dtype)
+            grown[: self._n] = self._a
+            self._a = grown
+        self._a[self._n] = row
+        self._n += 1
+
+    def __len__(self) -> int:
+        return self._n
+
+    @property
+    def array(self) -> np.ndarray:
+        """The rows so far, ``(n, *row_shape)`` (a view: copy it to keep it)."""
+        return self._a[: self._n]
+
+
+class FilterTrack:
+    """What one filter produced: posterior poses at scan times and each update's gain.
+
+    Arrays (``n`` poses, ``m`` updates): ``t_ns`` (n,), ``T`` (n, 4, 4), ``P_body`` (n, 6, 6);
+    ``update_t_ns`` (m,), ``K`` (m, 6, 6), ``innovation`` (m, 6), ``correction`` (m, 6),
+    ``P`` (m, 6, 6) in the filter's own convention.
+    """
+
+    def __init__(self, name: str) -> None:
+        self.name = name
+        self._rows = {"t_ns": Rows((), np.int64), "T": Rows((4, 4)), "P_body": Rows((6, 6)),
+                      "update_t_ns": Rows((), np.int64), "K": Rows((6, 6)),
+                      "innovation": Rows((6,)), "correction": Rows((6,)), "P": Rows((6, 6))}
 
     def record(self, t_ns: int, T: np.ndarray, P_body: np.ndarray) -> None:
-        self.t_ns.append(t_ns)
-        self.T.append(T.copy())
-        self.P_body.append(P_body.copy())
+        for key, value in (("t_ns", t_ns), ("T", T), ("P_body", P_body)):
+            self._rows[key].append(value)
+
+    def record_update(self, t_ns: int, rec: UpdateRecord) -> None:
+        for key, value in (("update_t_ns", t_ns), ("K", rec.K), ("innovation", rec.innovation),
+                           ("correction", rec.correction), ("P", rec.P)):
+            self._rows[key].append(value)
+
+    def __getattr__(self, key: str) -> np.ndarray:
+        rows = self.__dict__.get("_rows", {})
+        if key in rows:
+            return rows[key].array
+        raise AttributeError(key)
 
 
 class IcpLocalizer:
@@ -184,11 +224,12 @@ class IcpLocalizer:
         for name in filters:
             if name == "iekf":
                 self.filters[name] = InvariantEKF(T0[:3, :3].copy(), T0[:3, 3].copy(), P0.copy(),
-                                                  self.Q_wheels, transition=c.transition)
+                                                  self.Q_wheels, transition=c.transition,
+                                                  keep_history=False)
             else:
                 self.filters[name] = MultiplicativeEKF(
                     T0[:3, :3].copy(), T0[:3, 3].copy(), mekf_P_from_body(P0, T0[:3, :3]),
-                    self.Q_wheels, transition=c.transition)
+                    self.Q_wheels, transition=c.transition, keep_history=False)
         self.tracks = {name: FilterTrack(name) for name in filters}
         self.diagnostics: list[ScanDiagnostics] = []
         self.t_ns = int(t0_ns)
@@ -284,8 +325,7 @@ class IcpLocalizer:
                     rec = f.update(meas.R_y, meas.p_y, info_nu=meas.noise.info)
                 else:
                     rec = f.update(meas.R_y, meas.p_y, meas.noise.cov)
-                self.tracks[name].update_t_ns.append(t_ns)
-                self.tracks[name].updates.append(rec)
+                self.tracks[name].record_update(t_ns, rec)
             self._record(name, t_ns)
         if used_any:
             self.counts["scans_used"] += 1

@@ -30,7 +30,9 @@ from formats import records as r
 from formats.decode import depth_to_cloud
 from formats.errors import PipelineError
 from pipelines import lie
-from pipelines.icp.localizer import FILTERS, FilterTrack, IcpLocalizer, IcpRunConfig, ScanDiagnostics, pose_from_xyz_rpy
+from pipelines.icp.localizer import (
+    FILTERS, FilterTrack, IcpLocalizer, IcpRunConfig, Rows, ScanDiagnostics, pose_from_xyz_rpy,
+)
 from pipelines.icp.map import IcpMap
 
 DEPTH_ROLES = ("depth_points", "depth_image")
@@ -98,11 +100,11 @@ class IcpRunResult:
     def trajectory(self, name: str) -> r.Trajectory:
         """The filter's posterior poses with body-frame covariances (rotation, position)."""
         tr = self.tracks[name]
-        T = np.array(tr.T).reshape(-1, 4, 4)
+        T = tr.T
         quats = np.array([lie.matrix_to_quat(R) for R in T[:, :3, :3]]).reshape(-1, 4)
         return r.Trajectory(
-            t_ns=np.array(tr.t_ns, dtype=np.int64), xyz=T[:, :3, 3].copy(), quat_xyzw=quats,
-            frame_id=self.world_frame, cov=np.array(tr.P_body).reshape(-1, 6, 6),
+            t_ns=tr.t_ns.copy(), xyz=T[:, :3, 3].copy(), quat_xyzw=quats,
+            frame_id=self.world_frame, cov=tr.P_body.copy(),
             cov_order=("roll", "pitch", "yaw", "x", "y", "z"), cov_frame="body",
             meta={"filter": name, "odometry": self.odometry_source})
 
@@ -137,7 +139,7 @@ class IcpRun:
         self.camera_info: r.CameraInfo | None = None
         self.pending_depth: tuple[int, r.DepthImage] | None = None
         self.wheel_idx: tuple[int, int] | None = None
-        self.gt: list[tuple[int, np.ndarray, np.ndarray]] = []
+        self.gt = {"t_ns": Rows((), np.int64), "xyz": Rows((3,)), "quat_xyzw": Rows((4,))}
         self.notes: list[str] = []
         if self.odometry_source == "none":
             self.notes.append("no odometry: constant-velocity prediction "
@@ -151,7 +153,8 @@ class IcpRun:
         """Use one message; returns False if it was not usable (the caller counts it as rejected)."""
         if role == "ground_truth":
             T = pose_matrix(record)
-            self.gt.append((t_ns, T[:3, 3].copy(), lie.matrix_to_quat(T[:3, :3])))
+            for key, value in (("t_ns", t_ns), ("xyz", T[:3, 3]), ("quat_xyzw", lie.matrix_to_quat(T[:3, :3]))):
+                self.gt[key].append(value)
             return True
         if role == "tf_static":
             self.static_tf.add(record)
@@ -234,10 +237,8 @@ class IcpRun:
         if self.localizer is None:
             raise PipelineError("icp: the log held no depth scans or odometry to localize with")
         gt = None
-        if self.gt:
-            gt = r.Trajectory(t_ns=np.array([g[0] for g in self.gt], dtype=np.int64),
-                              xyz=np.array([g[1] for g in self.gt]),
-                              quat_xyzw=np.array([g[2] for g in self.gt]), frame_id=self.world_frame)
+        if len(self.gt["t_ns"]):
+            gt = r.Trajectory(**{k: v.array.copy() for k, v in self.gt.items()}, frame_id=self.world_frame)
         return IcpRunResult(tracks=self.localizer.tracks, diagnostics=self.localizer.diagnostics,
                             ground_truth=gt, counts=dict(self.localizer.counts),
                             odometry_source=self.odometry_source, world_frame=self.world_frame,
