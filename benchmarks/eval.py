@@ -54,7 +54,7 @@ def time_call(fn: object, repeat: int = 3) -> float:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--poses", type=int, default=10_000)
-    ap.add_argument("--out", type=Path, default=Path("benchmarks/eval_results.json"))
+    ap.add_argument("--out", type=Path, default=Path("bench_out/eval.json"))
     args = ap.parse_args()
     from formats.groundtruth import read_ground_truth
     from formats.plots.eval_plots import plot_evaluation
