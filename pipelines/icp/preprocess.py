@@ -8,6 +8,7 @@ on the axis, only on the origin (normals are oriented towards it).
 from __future__ import annotations
 
 import numpy as np
+from scipy import ndimage
 
 from pipelines.icp.config import IcpConfig
 
@@ -26,37 +27,46 @@ def depth_edge_mask(
     Returns:
         ``(H, W)`` bool, True at edges, holes and image borders closer than ``radius_px``.
     """
-    rng_m = np.linalg.norm(xyz, axis=-1)
+    return _edge_mask_from_range(_range_m(xyz), jump_rel, jump_abs_m, radius_px)
+
+
+def _range_m(xyz: np.ndarray) -> np.ndarray:
+    """``(H, W)`` Euclidean norm of ``(H, W, 3)`` points (as ``np.linalg.norm``, without its temporaries)."""
+    x, y, z = xyz[..., 0], xyz[..., 1], xyz[..., 2]
+    return np.sqrt(x * x + y * y + z * z)
+
+
+def _edge_mask_from_range(
+    rng_m: np.ndarray, jump_rel: float, jump_abs_m: float, radius_px: int
+) -> np.ndarray:
+    """:func:`depth_edge_mask` on a ``(H, W)`` range image, m (NaN or inf for holes)."""
     valid = np.isfinite(rng_m)
-    filled = np.where(valid, rng_m, np.inf)
     H, W = rng_m.shape
     edge = ~valid
     r = int(radius_px)
+    if r <= 0:
+        return edge
+    # Every pixel closer than r to the border is an edge, so only full windows matter below.
     edge[:r, :] = True
     edge[H - r:, :] = True
     edge[:, :r] = True
     edge[:, W - r:] = True
-    thresh = jump_rel * np.where(valid, rng_m, 0.0) + jump_abs_m
-    for dr in range(-r, r + 1):
-        for dc in range(-r, r + 1):
-            if dr == 0 and dc == 0:
-                continue
-            rs = slice(max(dr, 0), H + min(dr, 0))
-            rd = slice(max(-dr, 0), H + min(-dr, 0))
-            cs = slice(max(dc, 0), W + min(dc, 0))
-            cd = slice(max(-dc, 0), W + min(-dc, 0))
-            with np.errstate(invalid="ignore"):
-                jump = np.abs(filled[rs, cs] - filled[rd, cd]) > thresh[rd, cd]
-            edge[rd, cd] |= jump | ~np.isfinite(filled[rs, cs])
+    if H <= 2 * r or W <= 2 * r:
+        return edge
+    filled = np.where(valid, rng_m, np.inf)
+    size = 2 * r + 1
+    # A hole in the window makes the window maximum inf. Some neighbour s differs from the centre
+    # c by more than thr (|s - c| > thr, thr from c's range) iff max(s) - c > thr or c - min(s) > thr:
+    # rounding of s - c is monotone in s, so this is exact, and the centre itself (|c - c| = 0)
+    # changes nothing for r >= 1, as every pixel has a neighbour.
+    hi = ndimage.maximum_filter(filled, size=size, mode="nearest")[r:H - r, r:W - r]
+    lo = ndimage.minimum_filter(filled, size=size, mode="nearest")[r:H - r, r:W - r]
+    c = filled[r:H - r, r:W - r]
+    thresh = jump_rel * np.where(valid[r:H - r, r:W - r], c, 0.0) + jump_abs_m
+    with np.errstate(invalid="ignore"):
+        jump = (hi - c > thresh) | (c - lo > thresh) | ~np.isfinite(hi)
+    edge[r:H - r, r:W - r] |= jump
     return edge
-
-
-def _window_sums(integral: np.ndarray, rows: np.ndarray, cols: np.ndarray, k: int) -> np.ndarray:
-    """Sums over the clipped ``(2k+1)²`` windows centred at (rows, cols) of a padded integral image."""
-    H, W = integral.shape[0] - 1, integral.shape[1] - 1
-    r0, r1 = np.clip(rows - k, 0, H), np.clip(rows + k + 1, 0, H)
-    c0, c1 = np.clip(cols - k, 0, W), np.clip(cols + k + 1, 0, W)
-    return integral[r1, c1] - integral[r0, c1] - integral[r1, c0] + integral[r0, c0]
 
 
 def organized_normals(
@@ -64,9 +74,11 @@ def organized_normals(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Unit normals at selected pixels by a least-squares plane fit over a pixel window.
 
-    The 10 moments of the valid points (count, Σp, Σppᵀ) come from integral images, so the cost
-    is O(H·W) once plus O(1) per requested pixel. Each normal is the eigenvector of the window's
-    point covariance with the smallest eigenvalue, oriented towards the sensor (origin).
+    Each normal is the eigenvector of the covariance of the valid points in the ``(2k+1)²`` window
+    (clipped at the image border) with the smallest eigenvalue, oriented towards the sensor
+    (origin). The window moments come from whichever is cheaper: integral images of the 10 moments
+    (O(H·W), for few pixels per request) or the windows gathered at the requested pixels only
+    (O(M·k²), centred on their mean before the products, so also more accurate).
 
     Args:
         xyz: organized cloud ``(H, W, 3)`` in the sensor frame, NaN for missing points.
@@ -77,33 +89,87 @@ def organized_normals(
     Returns:
         ``normals`` ``(M, 3)`` (zeros where not ok) and ``ok`` ``(M,)`` bool.
     """
-    valid = np.all(np.isfinite(xyz), axis=-1)
-    p = np.where(valid[..., None], xyz, 0.0)
-    # moments: 1, x, y, z, xx, xy, xz, yy, yz, zz
-    iu = np.triu_indices(3)
-    chans = np.concatenate(
-        [valid[..., None].astype(np.float64), p, (p[..., :, None] * p[..., None, :])[..., iu[0], iu[1]]],
-        axis=-1,
-    )
-    integral = np.zeros((chans.shape[0] + 1, chans.shape[1] + 1, chans.shape[2]))
-    integral[1:, 1:] = chans.cumsum(0).cumsum(1)
-    s = _window_sums(integral, rows, cols, int(radius_px))
-    n = s[:, 0]
-    ok = n >= min_points
-    n_safe = np.maximum(n, 1.0)
-    mean = s[:, 1:4] / n_safe[:, None]
-    second = np.zeros((len(n), 3, 3))
-    second[:, iu[0], iu[1]] = s[:, 4:] / n_safe[:, None]
-    second[:, iu[1], iu[0]] = second[:, iu[0], iu[1]]
-    cov = second - mean[:, :, None] * mean[:, None, :]
+    xyz = np.asarray(xyz, dtype=np.float64)
+    rows = np.asarray(rows, dtype=np.int64)
+    cols = np.asarray(cols, dtype=np.int64)
+    k = int(radius_px)
+    # measured: a gathered window element costs ~1/4 of an integral-image pixel (10 channels)
+    if rows.shape[0] * (2 * k + 1) ** 2 < _GATHER_PER_PIXEL * xyz.shape[0] * xyz.shape[1]:
+        count, cov = _window_cov_gathered(xyz, rows, cols, k)
+    else:
+        count, cov = _window_cov_integral(xyz, rows, cols, k)
+    ok = count >= min_points
     _, vecs = np.linalg.eigh(cov)
     normals = vecs[:, :, 0]
     centre = xyz[rows, cols]
     flip = np.einsum("ij,ij->i", normals, np.nan_to_num(centre)) > 0.0  # must face the origin
     normals[flip] *= -1.0
-    ok &= np.all(np.isfinite(normals), axis=1) & valid[rows, cols]
+    ok &= np.all(np.isfinite(normals), axis=1) & np.all(np.isfinite(centre), axis=1)
     normals[~ok] = 0.0
     return normals, ok
+
+
+_GATHER_PER_PIXEL = 4
+
+
+def _window_cov_integral(
+    xyz: np.ndarray, rows: np.ndarray, cols: np.ndarray, k: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Valid-point count ``(M,)`` and covariance ``(M, 3, 3)`` of each window from integral images."""
+    valid = np.all(np.isfinite(xyz), axis=-1)
+    p = np.moveaxis(np.where(valid[..., None], xyz, 0.0), -1, 0)
+    H, W = valid.shape
+    # channel-major moments 1, x, y, z, xx, xy, xz, yy, yz, zz: contiguous cumulative sums
+    integral = np.zeros((10, H + 1, W + 1))
+    chans = integral[:, 1:, 1:]
+    chans[0] = valid
+    chans[1:4] = p
+    iu = np.triu_indices(3)
+    for m, (i, j) in enumerate(zip(*iu), start=4):
+        np.multiply(p[i], p[j], out=chans[m])
+    np.cumsum(chans, axis=1, out=chans)
+    np.cumsum(chans, axis=2, out=chans)
+    r0, r1 = np.clip(rows - k, 0, H), np.clip(rows + k + 1, 0, H)
+    c0, c1 = np.clip(cols - k, 0, W), np.clip(cols + k + 1, 0, W)
+    s = (integral[:, r1, c1] - integral[:, r0, c1] - integral[:, r1, c0] + integral[:, r0, c0]).T
+    n = s[:, 0]
+    n_safe = np.maximum(n, 1.0)
+    mean = s[:, 1:4] / n_safe[:, None]
+    second = np.zeros((len(n), 3, 3))
+    second[:, iu[0], iu[1]] = s[:, 4:] / n_safe[:, None]
+    second[:, iu[1], iu[0]] = second[:, iu[0], iu[1]]
+    return n, second - mean[:, :, None] * mean[:, None, :]
+
+
+def _window_cov_gathered(
+    xyz: np.ndarray, rows: np.ndarray, cols: np.ndarray, k: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Valid-point count ``(M,)`` and covariance ``(M, 3, 3)`` of each window, gathered directly."""
+    H, W = xyz.shape[:2]
+    # zero-padded planes (x, y, z, valid) so that every window is a fixed set of flat offsets
+    Wp = W + 2 * k
+    valid_img = np.all(np.isfinite(xyz), axis=-1)
+    planes = np.zeros((4, H + 2 * k, Wp))
+    planes[:3, k:k + H, k:k + W] = np.moveaxis(np.where(valid_img[..., None], xyz, 0.0), -1, 0)
+    planes[3, k:k + H, k:k + W] = valid_img
+    planes = planes.reshape(4, -1)
+    offs = np.arange(-k, k + 1)
+    flat = ((rows + k) * Wp + cols + k)[:, None] + (offs[:, None] * Wp + offs[None, :]).ravel()
+    valid = planes[3][flat]  # (M, (2k+1)²) 1.0 / 0.0
+    count = valid.sum(axis=1)
+    n = np.maximum(count, 1.0)
+    # two-pass covariance (centred on the window mean first): no cancellation of large moments
+    centred = []
+    for c in range(3):
+        v = planes[c][flat]
+        v -= (v.sum(axis=1) / n)[:, None]
+        v *= valid
+        centred.append(v)
+    cov = np.empty((len(rows), 3, 3))
+    for i in range(3):
+        for j in range(i, 3):
+            cov[:, i, j] = cov[:, j, i] = np.einsum("mk,mk->m", centred[i], centred[j]) / n
+    return count, cov
 
 
 def fibonacci_directions(n: int) -> np.ndarray:
@@ -185,12 +251,12 @@ def surface_points(
         ``points`` ``(n, 3)`` and unit ``normals`` ``(n, 3)`` in the sensor frame.
     """
     xyz = np.asarray(xyz, dtype=np.float64)
-    rng_m = np.linalg.norm(xyz, axis=-1)
+    rng_m = _range_m(xyz)
     with np.errstate(invalid="ignore"):
         keep = (rng_m >= cfg.min_range_m) & (rng_m <= cfg.max_range_m)
     # a normal window must not straddle an edge either, hence the larger of the two radii
     radius = max(cfg.edge_radius_px, cfg.normal_radius_px)
-    keep &= ~depth_edge_mask(xyz, cfg.edge_jump_rel, cfg.edge_jump_abs_m, radius)
+    keep &= ~_edge_mask_from_range(rng_m, cfg.edge_jump_rel, cfg.edge_jump_abs_m, radius)
     rows, cols = np.nonzero(keep)
     if max_points is not None and rows.shape[0] > max_points:
         pick = rng.choice(rows.shape[0], size=max_points, replace=False)
