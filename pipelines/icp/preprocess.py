@@ -99,8 +99,7 @@ def organized_normals(
     else:
         count, cov = _window_cov_integral(xyz, rows, cols, k)
     ok = count >= min_points
-    _, vecs = np.linalg.eigh(cov)
-    normals = vecs[:, :, 0]
+    normals = smallest_eigenvectors(cov)
     centre = xyz[rows, cols]
     flip = np.einsum("ij,ij->i", normals, np.nan_to_num(centre)) > 0.0  # must face the origin
     normals[flip] *= -1.0
@@ -110,6 +109,48 @@ def organized_normals(
 
 
 _GATHER_PER_PIXEL = 4
+
+
+def smallest_eigenvectors(C: np.ndarray) -> np.ndarray:
+    """Unit eigenvectors of the smallest eigenvalue of symmetric 3×3 matrices, ``(M, 3)``.
+
+    Closed form, several times faster than a batched ``eigh``: the smallest eigenvalue by the
+    trigonometric solution of the characteristic cubic (O. K. Smith, CACM 1961), then the null
+    vector of ``C − λ I`` as the longest cross product of two of its rows. Where that is
+    ill-conditioned (nearly equal smallest eigenvalues, or an isotropic window) it falls back to
+    ``numpy.linalg.eigh``. The sign is arbitrary.
+    """
+    C = np.asarray(C, dtype=np.float64)
+    with np.errstate(invalid="ignore"):
+        return _smallest_eigenvectors(C)
+
+
+def _smallest_eigenvectors(C: np.ndarray) -> np.ndarray:
+    q = np.trace(C, axis1=1, axis2=2) / 3.0
+    B = C - q[:, None, None] * np.eye(3)
+    p = np.sqrt(np.einsum("nij,nij->n", B, B) / 6.0)
+    safe_p = np.where(p > 0, p, 1.0)
+    r = np.clip(np.linalg.det(B / safe_p[:, None, None]) / 2.0, -1.0, 1.0)
+    lam_min = q + 2.0 * p * np.cos(np.arccos(r) / 3.0 + 2.0 * np.pi / 3.0)
+    M = C - lam_min[:, None, None] * np.eye(3)
+    cands = np.stack([np.cross(M[:, 0], M[:, 1]), np.cross(M[:, 0], M[:, 2]),
+                      np.cross(M[:, 1], M[:, 2])], axis=1)  # (M, 3, 3)
+    n2 = np.einsum("nkj,nkj->nk", cands, cands)
+    best = np.argmax(n2, axis=1)
+    v = cands[np.arange(C.shape[0]), best]
+    norm2 = n2[np.arange(C.shape[0]), best]
+    scale2 = np.einsum("nij,nij->n", M, M) ** 2
+    good = (p > 0) & (norm2 > 1e-12 * scale2) & np.isfinite(norm2)  # NaN windows: NaN below
+    out = np.empty((C.shape[0], 3))
+    out[good] = v[good] / np.sqrt(norm2[good])[:, None]
+    bad = ~good
+    if bad.any():
+        finite = np.all(np.isfinite(C[bad]), axis=(1, 2))
+        fallback = np.full((int(bad.sum()), 3), np.nan)
+        if finite.any():
+            fallback[finite] = np.linalg.eigh(C[bad][finite])[1][:, :, 0]
+        out[bad] = fallback
+    return out
 
 
 def _window_cov_integral(

@@ -213,3 +213,26 @@ def test_select_scan_points_matches_the_reference_pipeline() -> None:
     idx = normal_space_sample(normals[ok], cfg.n_pairs, cfg.n_buckets, rng)
     np.testing.assert_array_equal(pts, xyz[rows[ok], cols[ok]][idx])
     np.testing.assert_allclose(nrm, normals[ok][idx], rtol=0, atol=1e-12)
+
+
+def test_closed_form_smallest_eigenvector_matches_eigh() -> None:
+    from pipelines.icp.preprocess import smallest_eigenvectors
+
+    rng = np.random.default_rng(11)
+    n = 4000
+    Q = np.linalg.qr(rng.normal(size=(n, 3, 3)))[0]
+    spread = np.stack([rng.uniform(1e-2, 1.0, n), rng.uniform(1e-2, 1.0, n),
+                       rng.uniform(1e-8, 1e-3, n)], axis=1)  # plane-like windows
+    C = np.einsum("nij,nj,nkj->nik", Q, spread, Q)
+    C[:50] = np.eye(3) * 0.3  # isotropic: falls back to eigh
+    C[50:100] = np.einsum("ni,nj->nij", Q[50:100, :, 0], Q[50:100, :, 0])  # a line: two zero eigenvalues
+    C[100] = np.nan
+    v = smallest_eigenvectors(C)
+    ref = np.linalg.eigh(np.nan_to_num(C))[1][:, :, 0]
+    dots = np.abs(np.einsum("ni,ni->n", v[100 + 1:], ref[100 + 1:]))
+    assert dots.min() > 1 - 1e-9
+    assert np.all(np.isnan(v[100]))
+    w = np.einsum("nij,nj->ni", C[:100], v[:100])  # still eigenvectors of the smallest eigenvalue
+    lam = np.linalg.eigvalsh(C[:100])[:, 0]
+    np.testing.assert_allclose(w, lam[:, None] * v[:100], atol=1e-9)
+    np.testing.assert_allclose(np.linalg.norm(v[:100], axis=1), 1.0, atol=1e-12)
