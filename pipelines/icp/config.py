@@ -40,13 +40,15 @@ class IcpConfig:
             (``σ² A⁻¹``, default: calibrated on the simulated Kinect, whose depth errors are
             independent per pixel — see ``docs/icp.md``, "Consistency").
         delta_m: δ of eq. 14, the correlated depth-resolution error (paper: about 1 cm).
-        sigma_m: σ of the Hessian method, the independent point noise (default 14 mm: the
-            value that makes the filters' ANEES consistent on ``kinect-circle``).
+        sigma_m: σ of the Hessian method, the independent point noise (default 12.8 mm: with
+            ``weak_rel_eig`` 0.1 it puts the filters' ANEES inside its 95 % interval on both
+            ``kinect-line`` and ``kinect-circle``).
         degeneracy_rel_eig: an eigen-direction of A (after scaling rotations by the cloud's RMS
             radius) whose eigenvalue is below this fraction of the largest is unobservable.
-        weak_rel_eig: directions of A below this fraction of the largest eigenvalue (same
-            scaling) give the filters no information — ICP slides along them by more than its
-            covariance says; ``None``: only unobservable directions (paper).
+        weak_rel_eig: soft weighting of weakly constrained directions of A (same scaling): the
+            filters get the fraction ``λ_i / (λ_i + weak_rel_eig · λ_max)`` of each direction's
+            information — ICP slides along weak directions by more than its covariance says;
+            ``None``: full information (paper).
         unobservable_variance: variance given along unobservable directions (rad² or m²): huge but
             finite, so a covariance can always be written and inverted.
         map_voxel_m: voxel size of the map (and of points added to it).
@@ -87,9 +89,9 @@ class IcpConfig:
     kdtree_workers: int = 1
     covariance_method: str = "hessian"
     delta_m: float = 0.01
-    sigma_m: float = 0.014
+    sigma_m: float = 0.0128
     degeneracy_rel_eig: float = 1e-4
-    weak_rel_eig: float | None = 1e-2
+    weak_rel_eig: float | None = 0.1
     unobservable_variance: float = 1e4
     map_voxel_m: float = 0.02
     novelty_distance_m: float = 0.05

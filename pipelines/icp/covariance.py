@@ -35,8 +35,9 @@ class IcpCovariance:
             along unobservable ones), may be singular.
         eigenvalues: ``(6,)`` ascending eigenvalues of the length-scaled normal matrix ``A_s``.
         degenerate: True when at least one direction is unobservable.
-        n_weak: eigen-directions below the weak threshold (unobservable ones included): ``info``
-            carries no information along them, so a filter leans on its prediction there.
+        n_weak: eigen-directions keeping less than half their information (unobservable ones
+            included): a filter leans on its prediction there.
+        downweighted: ``info`` is down-weighted (``weak_rel_eig`` set): use it, not ``cov``.
         unobservable: ``(k, 6)`` unit directions (rotation, translation) not constrained by the scene.
         method: ``"hessian"`` or ``"eq14"``.
         scale: the factor multiplying ``A⁻¹`` (σ² or δ² N / N_p), m².
@@ -50,6 +51,7 @@ class IcpCovariance:
     method: str
     scale: float
     n_weak: int = 0
+    downweighted: bool = False
 
     def transformed(self, Ad: np.ndarray) -> IcpCovariance:
         """The same uncertainty for the perturbation ``xi' = Ad xi`` (e.g. ``Ad = se3_adjoint(T_body_sensor)``).
@@ -69,6 +71,7 @@ class IcpCovariance:
             method=self.method,
             scale=self.scale,
             n_weak=self.n_weak,
+            downweighted=self.downweighted,
         )
 
 
@@ -101,9 +104,10 @@ def icp_covariance(
         length_scale_m: L used to scale rotations when judging degeneracy (RMS point radius).
         degeneracy_rel_eig: relative eigenvalue threshold below which a direction is unobservable.
         unobservable_variance: variance along unobservable directions in scaled units (m²).
-        weak_rel_eig: relative eigenvalue below which a direction gives the filter no information
-            (``info`` zero there; ICP tends to slide along such directions by more than
-            ``scale · A⁻¹`` says). ``None``: the same as ``degeneracy_rel_eig``.
+        weak_rel_eig: soft down-weighting of weakly constrained directions (ICP slides along
+            them by more than ``scale · A⁻¹`` says): ``info`` keeps the fraction
+            ``λ_i / (λ_i + weak_rel_eig · λ_max)`` of each eigen-direction's information.
+            ``None``: full information on every observable direction (paper).
 
     Returns:
         :class:`IcpCovariance` in the frame ``A`` was built in.
@@ -134,9 +138,12 @@ def icp_covariance(
         dirs = dirs / np.linalg.norm(dirs, axis=1, keepdims=True)
     # information on the observable directions only: a direction judged unobservable gives no
     # information at all (its tiny eigenvalue times a large innovation would still pull the state)
-    weak_rel = degeneracy_rel_eig if weak_rel_eig is None else max(weak_rel_eig, degeneracy_rel_eig)
-    informative = observable & (lam > weak_rel * lam_max)
-    info_s = (V * np.where(informative, lam / scale, 0.0)) @ V.T
+    if weak_rel_eig is None:
+        weight = observable.astype(np.float64)
+    else:  # soft: eigen-direction i keeps the fraction λ_i / (λ_i + weak_rel_eig · λ_max)
+        weight = np.where(observable, lam / (lam + weak_rel_eig * lam_max), 0.0)
+    informative = weight > 0.5
+    info_s = (V * (weight * np.maximum(lam, 0.0) / scale)) @ V.T
     info = _sym(info_s / d[:, None] / d[None, :])
     return IcpCovariance(
         cov=cov,
@@ -147,4 +154,5 @@ def icp_covariance(
         method=method,
         scale=float(scale),
         n_weak=int(np.sum(~informative)),
+        downweighted=weak_rel_eig is not None,
     )

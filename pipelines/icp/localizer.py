@@ -126,7 +126,7 @@ class ScanDiagnostics:
     cov_body: np.ndarray  # (6, 6) ICP covariance of the body pose (rotation, translation)
     degenerate: bool
     unobservable_body: np.ndarray  # (k, 6)
-    n_weak: int  # directions giving the filter no information (unobservable ones included)
+    n_weak: int  # directions keeping less than half their information (unobservable included)
     T_world_body_icp: np.ndarray  # (4, 4) the measured body pose (NaN when no measurement)
 
 
@@ -321,7 +321,7 @@ class IcpLocalizer:
                 meas = self._match(name, points, normals, t_ns)
             if meas.usable:
                 used_any = True
-                if meas.noise.degenerate or meas.noise.n_weak:  # information form: none along weak directions
+                if meas.noise.degenerate or meas.noise.downweighted:  # information form (eq. 14 / Hessian, weighted)
                     rec = f.update(meas.R_y, meas.p_y, info_nu=meas.noise.info)
                 else:
                     rec = f.update(meas.R_y, meas.p_y, meas.noise.cov)

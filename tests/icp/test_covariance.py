@@ -108,15 +108,17 @@ def test_zero_information_is_finite() -> None:
     np.testing.assert_allclose(cov.cov, 1e4 * np.eye(6))
 
 
-def test_weak_directions_carry_no_information_but_keep_their_covariance() -> None:
+def test_weak_directions_are_down_weighted_but_keep_their_covariance() -> None:
     rng = np.random.default_rng(7)
     Q, _ = np.linalg.qr(rng.normal(size=(6, 6)))
-    lam = np.array([5e-3, 1.0, 2.0, 3.0, 4.0, 5.0])  # one direction at 1e-3 of the largest
+    lam = np.array([5e-3, 0.2, 1.0, 2.0, 4.0, 5.0])  # the first at 1e-3 of the largest
     A = (Q * lam) @ Q.T
     plain = icp_covariance(A, 3000, method="hessian", sigma_m=0.01)
-    weak = icp_covariance(A, 3000, method="hessian", sigma_m=0.01, weak_rel_eig=1e-2)
-    assert plain.n_weak == 0 and weak.n_weak == 1 and not weak.degenerate
+    weak = icp_covariance(A, 3000, method="hessian", sigma_m=0.01, weak_rel_eig=0.1)
+    assert not plain.downweighted and weak.downweighted and not weak.degenerate
+    assert plain.n_weak == 0 and weak.n_weak == 2  # weight < 1/2 below 0.1 * lam_max = 0.5
     np.testing.assert_allclose(weak.cov, plain.cov, rtol=1e-12)  # the reported covariance is unchanged
-    np.testing.assert_allclose(weak.info @ Q[:, 0], 0.0, atol=1e-9)  # nothing along the weak one
-    for k in range(1, 6):  # the others keep lam / sigma^2
-        assert abs(Q[:, k] @ weak.info @ Q[:, k] - lam[k] / 1e-4) < 1e-6 * lam[k] / 1e-4
+    np.testing.assert_allclose(plain.info, A / 1e-4, rtol=1e-9)
+    w = lam / (lam + 0.1 * lam.max())
+    for k in range(6):  # each eigen-direction keeps the fraction w_k of its information
+        assert abs(Q[:, k] @ weak.info @ Q[:, k] - w[k] * lam[k] / 1e-4) < 1e-6 * lam[k] / 1e-4
