@@ -9,7 +9,7 @@ Markdown report; ``--json`` also writes every number. Experiments:
    10.6 cm, 14.2 cm, 5.7°);
 3. ``kinect-corridor``: ICP covariance along vs across the corridor, degeneracy flags, errors;
 4. robustness: final error against initial yaw error (0, 15, 45, 90, 135°) on ``kinect-circle``,
-   each filter pre-aligning ICP with its own prediction;
+   each filter pre-aligning ICP with its own prediction, with and without the yaw search;
 5. the convergence stop: the default configuration against the same with 25 fixed iterations.
 
 Usage: ``python scripts/icp_experiments.py [--out DIR] [--json FILE] [--only 1,2,3,4]``
@@ -96,21 +96,30 @@ def corridor(tmp: Path, report: list[str], numbers: dict) -> None:
 
 
 def robustness(tmp: Path, report: list[str], numbers: dict) -> None:
-    report += ["### Robustness to the initial yaw error (`kinect-circle`, prior map, per-filter ICP)", "",
-               "| initial yaw error [°] | IEKF final pos [cm] | IEKF final yaw [°] | MEKF final pos [cm] "
-               "| MEKF final yaw [°] |", "|---|---|---|---|---|"]
     numbers["robustness"] = {}
-    for err in (0, 15, 45, 90, 135):
-        sigma = max(np.deg2rad(err), 0.02)
-        res = run_and_eval(LOGS["circle"], tmp / f"yaw{err}", "--set", f"initial_yaw_error_deg={err}",
-                           "--set", f"initial_sigma_yaw_rad={sigma:.6f}", "--set", "prealign=per_filter")
-        numbers["robustness"][str(err)] = res
-        cells = []
-        for f in ("iekf", "mekf"):
-            m = res[f]
-            cells += [f"{np.hypot(m['final_x_m'], m['final_y_m']) * 100:.1f}", f"{abs(m['final_yaw_deg']):.1f}"]
-        report.append(f"| {err} | " + " | ".join(cells) + " |")
-    report.append("")
+    for label, key, extra in (("with the yaw-hypothesis search (default)", "search", ()),
+                              ("ICP pre-aligned with the prediction only (paper)", "prediction",
+                               ("--set", "yaw_search_sigma_deg=none"))):
+        report += [f"### Robustness to the initial yaw error (`kinect-circle`, prior map, "
+                   f"per-filter ICP), {label}", "",
+                   "| initial yaw error [°] | IEKF final pos [cm] | IEKF final yaw [°] | IEKF RMS yaw [°] "
+                   "| MEKF final pos [cm] | MEKF final yaw [°] | MEKF RMS yaw [°] |",
+                   "|---|---|---|---|---|---|---|"]
+        numbers["robustness"][key] = {}
+        for err in (0, 15, 45, 90, 135):
+            sigma = max(np.deg2rad(err), 0.02)
+            res = run_and_eval(LOGS["circle"], tmp / f"yaw{err}_{key}",
+                               "--set", f"initial_yaw_error_deg={err}",
+                               "--set", f"initial_sigma_yaw_rad={sigma:.6f}",
+                               "--set", "prealign=per_filter", *extra)
+            numbers["robustness"][key][str(err)] = res
+            cells = []
+            for f in ("iekf", "mekf"):
+                m = res[f]
+                cells += [f"{np.hypot(m['final_x_m'], m['final_y_m']) * 100:.1f}",
+                          f"{abs(m['final_yaw_deg']):.1f}", f"{m['rms_yaw_deg']:.1f}"]
+            report.append(f"| {err} | " + " | ".join(cells) + " |")
+        report.append("")
 
 
 def convergence_stop(tmp: Path, report: list[str], numbers: dict) -> None:

@@ -55,6 +55,12 @@ class IcpRunConfig:
         aggregate_map: add scans with enough novel content to the map (``icp.novelty_*``):
             ``auto`` only when the map is built from the first scan (a prior map is trusted as
             given: a sparse prior map would make every scan look novel), ``always`` or ``never``.
+        yaw_search_sigma_deg / yaw_search_step_deg: while a filter's yaw 1σ exceeds
+            ``yaw_search_sigma_deg`` (e.g. a badly known initial heading), ICP is started from yaw
+            hypotheses every ``yaw_search_step_deg`` within ±3σ of the prediction (about the world
+            vertical) and the alignment keeping the most pairs (then the smallest residual) is the
+            measurement; ``None`` turns the search off (the paper pre-aligns with the prediction
+            only).
         seed: seed of the random point sampling (results are deterministic for a seed).
     """
 
@@ -71,6 +77,8 @@ class IcpRunConfig:
     camera_xyz_rpy: tuple[float, float, float, float, float, float] = (
         0.0, 0.0, 0.0, -np.pi / 2, 0.0, -np.pi / 2)
     aggregate_map: str = "auto"
+    yaw_search_sigma_deg: float | None = 10.0
+    yaw_search_step_deg: float = 15.0
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -78,6 +86,8 @@ class IcpRunConfig:
             raise ConfigError(f"odometry: expected one of {list(ODOMETRY_SOURCES)}, got {self.odometry!r}")
         if self.aggregate_map not in ("auto", "always", "never"):
             raise ConfigError(f"aggregate_map: expected 'auto', 'always' or 'never', got {self.aggregate_map!r}")
+        if not self.yaw_search_step_deg > 0:
+            raise ConfigError(f"yaw_search_step_deg: must be > 0, got {self.yaw_search_step_deg}")
         if self.prealign not in ("shared", "per_filter"):
             raise ConfigError(f"prealign: expected 'shared' or 'per_filter', got {self.prealign!r}")
         for name in ("initial_sigma_rot_rad", "initial_sigma_yaw_rad", "initial_sigma_pos_m"):
@@ -86,8 +96,8 @@ class IcpRunConfig:
 
     @classmethod
     def paper(cls) -> IcpRunConfig:
-        """The paper's ICP settings (:meth:`IcpConfig.paper`), everything else default."""
-        return cls(icp=IcpConfig.paper())
+        """The paper's settings (:meth:`IcpConfig.paper`, no yaw search), everything else default."""
+        return cls(icp=IcpConfig.paper(), yaw_search_sigma_deg=None)
 
     def P0(self) -> np.ndarray:
         """Initial body-frame covariance (rotation, position)."""
@@ -337,7 +347,9 @@ class IcpLocalizer:
     def _match(self, name: str, points: np.ndarray, normals: np.ndarray, t_ns: int) -> ScanMeasurement:
         f = self.filters[name]
         assert self.map is not None
-        meas = match_scan(points, normals, self.map, f.T, self.T_body_sensor, self.cfg.icp)
+        meas = min((match_scan(points, normals, self.map, T0, self.T_body_sensor, self.cfg.icp)
+                    for T0 in self._yaw_hypotheses(f)),
+                   key=lambda m: (-m.icp.n_kept, np.nan_to_num(m.icp.residual_rms_m, nan=np.inf)))
         icp = meas.icp
         if meas.noise.degenerate:
             self.counts["scans_degenerate"] += 1
@@ -351,6 +363,23 @@ class IcpLocalizer:
             n_weak=int(meas.noise.n_weak),
             T_world_body_icp=lie.pose(meas.R_y, meas.p_y)))
         return meas
+
+    def _yaw_hypotheses(self, f: InvariantEKF | MultiplicativeEKF) -> list[np.ndarray]:
+        """Pre-alignments for ICP: the prediction, plus yaw-rotated copies while yaw is uncertain."""
+        T = f.T
+        sigma_deg = self.cfg.yaw_search_sigma_deg
+        sigma_yaw = float(np.sqrt(max(f.P_body()[2, 2], 0.0)))
+        if sigma_deg is None or sigma_yaw <= np.deg2rad(sigma_deg):
+            return [T]
+        span = min(np.pi, 3.0 * sigma_yaw)
+        step = np.deg2rad(self.cfg.yaw_search_step_deg)
+        n = int(np.floor(span / step))
+        out = []
+        for k in [0, *[s * i for i in range(1, n + 1) for s in (1, -1)]]:
+            Tk = T.copy()
+            Tk[:3, :3] = lie.so3_exp(np.array([0.0, 0.0, k * step])) @ T[:3, :3]  # about the world vertical
+            out.append(Tk)
+        return out
 
     def _record(self, name: str, t_ns: int) -> None:
         f = self.filters[name]

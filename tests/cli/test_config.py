@@ -19,7 +19,8 @@ PAPER = {"icp.n_pairs": 3000, "icp.sampling": "normal_space", "icp.reject_distan
          "icp.reject_normal_angle_deg": 45.0, "icp.max_iterations": 25,
          "icp.stop_rotation_rad": None, "icp.stop_translation_m": None,
          "icp.covariance_method": "eq14", "icp.delta_m": 0.01, "icp.weak_rel_eig": None,
-         "icp.sigma_mu_x_mps": 0.1, "icp.sigma_omega_z_radps": 0.2, "icp.off_axis_ratio": 0.1}
+         "icp.sigma_mu_x_mps": 0.1, "icp.sigma_omega_z_radps": 0.2, "icp.off_axis_ratio": 0.1,
+         "yaw_search_sigma_deg": None}
 
 
 def show(*args: str | Path) -> str:
