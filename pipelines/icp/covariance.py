@@ -141,7 +141,8 @@ def icp_covariance(
     if weak_rel_eig is None:
         weight = observable.astype(np.float64)
     else:  # soft: eigen-direction i keeps the fraction λ_i / (λ_i + weak_rel_eig · λ_max)
-        weight = np.where(observable, lam / (lam + weak_rel_eig * lam_max), 0.0)
+        denom = lam + weak_rel_eig * lam_max
+        weight = np.divide(lam, denom, out=np.zeros(6), where=observable & (denom > 0))
     informative = weight > 0.5
     info_s = (V * (weight * np.maximum(lam, 0.0) / scale)) @ V.T
     info = _sym(info_s / d[:, None] / d[None, :])

@@ -534,3 +534,20 @@ def test_subprocess_usage_error_is_one_line(short_mcap: Path, tmp_path: Path) ->
     assert proc.returncode == 2
     assert proc.stderr.count("\n") == 1 and "no map given" in proc.stderr
     assert "Traceback" not in proc.stderr
+
+
+@pytest.mark.parametrize("search,recovers", [(True, True), (False, False)])
+def test_large_initial_heading_error_needs_the_yaw_search(line_log: Path, tmp_path: Path,
+                                                          search: bool, recovers: bool) -> None:
+    """Started 90° off with a matching yaw σ: with the yaw-hypothesis search the IEKF locks on
+    at once; pre-aligning ICP with the wrong prediction only, it never does."""
+    out = tmp_path / "o"
+    extra = () if search else ("--set", "yaw_search_sigma_deg=none")
+    m = run_ok(line_log, out, "--filter", "iekf", "--no-plots", "--set", "initial_yaw_error_deg=90",
+               "--set", "initial_sigma_yaw_rad=1.5708", *extra)
+    assert m["config"]["initial_yaw_error_deg"] == 90.0
+    d_pos, d_yaw = position_yaw_errors(out)
+    if recovers:
+        assert d_yaw.max() < np.deg2rad(1.0) and d_pos.max() < 0.03
+    else:
+        assert np.median(d_yaw) > np.deg2rad(10.0)
