@@ -150,7 +150,8 @@ def run(log_path: Path, pipeline: str, filter_name: str, map_path: Path | None,
                          initial=None if initial is None else initial[:2], static_tf=tf,
                          world_frame=world_frame)
         main_roles = {k: v for k, v in roles.items() if k != "tf_static"
-                      and not (k in ("wheel_encoders", "odom") and k != icp_run.odometry_source)}
+                      and not (k in ("wheel_encoders", "odom") and k != icp_run.odometry_source)
+                      and not (k == "imu" and not cfg.use_imu_gyro)}
         status, error = "complete", None
         try:
             for m in progress(log.messages(main_roles), desc="scanloc run", unit="msg"):

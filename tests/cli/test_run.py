@@ -551,3 +551,38 @@ def test_large_initial_heading_error_needs_the_yaw_search(line_log: Path, tmp_pa
         assert d_yaw.max() < np.deg2rad(1.0) and d_pos.max() < 0.03
     else:
         assert np.median(d_yaw) > np.deg2rad(10.0)
+
+
+def _gyro_messages(messages: list, bias_radps: float = 0.0) -> list:
+    """``/imu/data`` at the mocap rate: body rates by differencing the true attitude."""
+    from formats import records as rec_t
+
+    mocap = [(t, r) for topic, t, r in messages if topic == "/mocap/pose"]
+    out = []
+    for (t0, a), (t1, b) in zip(mocap, mocap[1:]):
+        rel = Rotation.from_quat(a.quat_xyzw).inv() * Rotation.from_quat(b.quat_xyzw)
+        w = rel.as_rotvec() / ((t1 - t0) * 1e-9) + np.array([0.0, 0.0, bias_radps])
+        out.append(("/imu/data", t1, rec_t.Imu(rec_t.Header(t1, "base_link"), np.array([0, 0, 0, 1.0]),
+                                               np.diag([-1.0, 0, 0]), w, np.eye(3) * 1e-6,
+                                               np.array([0, 0, 9.81]), np.eye(3) * 1e-3)))
+    return out
+
+
+def test_imu_gyro_replaces_the_odometry_yaw_rate(short_sim, short_dir: Path, tmp_path: Path) -> None:
+    base = [m for m in short_sim[0] if m[0] != "/wheel_encoders"]  # /odom twist gives mu
+    good = write_log(tmp_path / "imu.mcap", sorted(base + _gyro_messages(short_sim[0]), key=lambda m: m[1]))
+    bad = write_log(tmp_path / "bad.mcap",
+                    sorted(base + _gyro_messages(short_sim[0], bias_radps=0.5), key=lambda m: m[1]))
+    noimu = write_log(tmp_path / "noimu.mcap", base)
+    args = ("--filter", "iekf", "--no-plots", "--map", short_dir / "map.ply")
+    m = run_ok(good, tmp_path / "good", *args)
+    assert m["roles"]["imu"] == "/imu/data" and m["odometry_source"] == "odom"
+    n_imu = sum(1 for t, _, _ in _gyro_messages(short_sim[0]))
+    assert m["topics"]["/imu/data"]["used"] == n_imu
+    assert position_yaw_errors(tmp_path / "good")[0].max() < 0.03
+    run_ok(bad, tmp_path / "bad", *args)
+    run_ok(bad, tmp_path / "off", *args, "--set", "use_imu_gyro=false")
+    run_ok(noimu, tmp_path / "none", *args)
+    traj = {k: read_tum(tmp_path / k / "trajectory_iekf.tum").xyz for k in ("good", "bad", "off", "none")}
+    assert np.abs(traj["bad"] - traj["good"]).max() > 1e-3  # a biased gyro changes the result
+    np.testing.assert_array_equal(traj["off"], traj["none"])  # use_imu_gyro=false ignores it
