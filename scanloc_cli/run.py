@@ -178,7 +178,9 @@ def run(log_path: Path, pipeline: str, filter_name: str, map_path: Path | None,
     result = icp_run.result()
     extra = {"status": status, "error": None if error is None else str(error) or type(error).__name__,
              "read_error": None if read_error is None else str(read_error),
-             "filters": list(filters), "roles": roles, "odometry_source": result.odometry_source,
+             "filters": list(filters), "roles": roles,
+             "roles_read": sorted([*main_roles, *(["tf_static"] if "tf_static" in roles else [])]),
+             "odometry_source": result.odometry_source,
              "notes": result.notes, "counts": result.counts, "map": map_note}
     created_by = "scanloc " + " ".join(shlex.quote(a) for a in sys.argv[1:]) if sys.argv else None
     write_outputs(out_dir, result, cfg, log_path=log_path, stats=stats, extra=extra,
