@@ -9,6 +9,7 @@ from __future__ import annotations
 import importlib
 import logging
 import sys
+import traceback
 from typing import Any
 
 import click
@@ -50,8 +51,8 @@ class LazyGroup(click.Group):
             click.echo(f"scanloc: error: {err}", err=True)
             ctx.exit(err.exit_code)
         except KeyboardInterrupt:
-            if debug:
-                raise
+            if debug:  # click would turn a re-raised interrupt into "Aborted!" and exit 1
+                traceback.print_exc()
             click.echo("scanloc: interrupted", err=True)
             ctx.exit(130)
         except click.UsageError as err:  # bad option or argument: one line, exit 2

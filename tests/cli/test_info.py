@@ -170,3 +170,10 @@ def test_info_subprocess_internal_error_and_interrupt(tmp_path):
                           "--debug", "info", str(good)], capture_output=True, text=True,
                          timeout=120)
     assert dbg.returncode == 1 and "Traceback" in dbg.stderr and "ZeroDivisionError" in dbg.stderr
+
+
+def test_debug_interrupt_keeps_exit_130_and_shows_the_traceback(tmp_path):
+    good = _log(tmp_path / "good.mcap", n=2)
+    res = subprocess.run([sys.executable, "-c", FAULT.format(exc="KeyboardInterrupt()"),
+                          "--debug", "info", str(good)], capture_output=True, text=True, timeout=120)
+    assert res.returncode == 130 and "Traceback" in res.stderr and "KeyboardInterrupt" in res.stderr
