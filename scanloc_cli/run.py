@@ -227,16 +227,10 @@ def write_outputs(out_dir: Path, result: Any, cfg: Any, *, log_path: Path, stats
                                "MEKF: attitude body frame, position world frame")}))})
         written += [f"trajectory_{name}.tum", f"covariance_{name}.npz", f"gains_{name}.npz"]
     diag = result.diagnostics
-    cols = diagnostics_columns(diag)
-    write_csv(out_dir / "icp_diagnostics.csv", cols)
+    write_csv(out_dir / "icp_diagnostics.csv", diagnostics_columns(diag))
     write_arrays(out_dir / "icp_diagnostics.npz", {
-        "t_ns": np.array([d.t_ns for d in diag], dtype=np.int64),
-        "cov_body": np.array([d.cov_body for d in diag]).reshape(-1, 6, 6),
-        "eigenvalues_A": np.array([d.eigenvalues_A for d in diag]).reshape(-1, 6),
-        "degenerate": np.array([d.degenerate for d in diag], dtype=bool),
-        "unobservable_body": _stack_dirs([d.unobservable_body for d in diag]),
-        "T_world_body_icp": np.array([d.T_world_body_icp for d in diag]).reshape(-1, 4, 4),
-    })
+        k: getattr(diag, k) for k in ("t_ns", "cov_body", "eigenvalues_A", "degenerate",
+                                      "unobservable_body", "T_world_body_icp")})
     written += ["icp_diagnostics.csv", "icp_diagnostics.npz"]
     if result.ground_truth is not None:
         write_tum(out_dir / "ground_truth.tum", result.ground_truth)
@@ -254,35 +248,18 @@ def write_outputs(out_dir: Path, result: Any, cfg: Any, *, log_path: Path, stats
     write_manifest(out_dir / "manifest.json", manifest)
 
 
-def _stack_dirs(dirs: list[np.ndarray]) -> np.ndarray:
-    """``(M, 6, 6)`` unobservable directions per scan, rows padded with NaN."""
-    out = np.full((len(dirs), 6, 6), np.nan)
-    for i, d in enumerate(dirs):
-        out[i, : d.shape[0]] = d
-    return out
+CSV_COLUMNS = ("t_ns", "filter", "used", "map_version", "map_points", "n_candidates", "n_kept",
+               "n_rejected_distance", "n_rejected_normal", "residual_rms_m", "iterations")
 
 
-def diagnostics_columns(diag: list[Any]) -> dict[str, list[Any]]:
-    """The columns of ``icp_diagnostics.csv`` (see the README)."""
-    names = ("roll", "pitch", "yaw", "x", "y", "z")
-    cols: dict[str, list[Any]] = {k: [] for k in (
-        "t_ns", "filter", "used", "map_version", "map_points", "n_candidates", "n_kept",
-        "n_rejected_distance", "n_rejected_normal", "residual_rms_m", "iterations")}
-    cols.update({f"eig_A_{k}": [] for k in range(6)})
-    cols.update({f"sigma_{n}": [] for n in names})
-    cols.update({"degenerate": [], "n_unobservable": [], "n_weak": []})
-    for d in diag:
-        for k in ("t_ns", "filter", "used", "map_version", "map_points", "n_candidates", "n_kept",
-                  "n_rejected_distance", "n_rejected_normal", "residual_rms_m", "iterations"):
-            cols[k].append(getattr(d, k))
-        for k in range(6):
-            cols[f"eig_A_{k}"].append(float(d.eigenvalues_A[k]))
-        sig = np.sqrt(np.diag(d.cov_body))
-        for k, n in enumerate(names):
-            cols[f"sigma_{n}"].append(float(sig[k]))
-        cols["degenerate"].append(bool(d.degenerate))
-        cols["n_unobservable"].append(int(d.unobservable_body.shape[0]))
-        cols["n_weak"].append(int(d.n_weak))
+def diagnostics_columns(diag: Any) -> dict[str, Any]:
+    """The columns of ``icp_diagnostics.csv`` (see the README) from a diagnostics table."""
+    cols: dict[str, Any] = {k: getattr(diag, k) for k in CSV_COLUMNS}
+    cols["filter"] = diag.filter_names()
+    cols.update({f"eig_A_{k}": diag.eigenvalues_A[:, k] for k in range(6)})
+    sig = np.sqrt(np.diagonal(diag.cov_body, axis1=1, axis2=2))
+    cols.update({f"sigma_{n}": sig[:, k] for k, n in enumerate(("roll", "pitch", "yaw", "x", "y", "z"))})
+    cols.update(degenerate=diag.degenerate, n_unobservable=diag.n_unobservable, n_weak=diag.n_weak)
     return cols
 
 
@@ -297,13 +274,11 @@ def write_plots(plot_dir: Path, result: Any, trajs: dict, formats: tuple[str, ..
     t0 = min(firsts)
     gains = {n: ((tr.update_t_ns - t0) * 1e-9, tr.K) for n, tr in result.tracks.items()}
     written += plot_gains(plot_dir, gains, formats)
-    used = [d for d in result.diagnostics if d.n_kept > 0]
-    if used:
-        first = used[0].filter
-        used = [d for d in used if d.filter == first]
-        written += plot_icp_diagnostics(
-            plot_dir, (np.array([d.t_ns for d in used]) - t0) * 1e-9,
-            np.array([d.n_kept for d in used]), np.array([d.residual_rms_m for d in used]),
-            np.sqrt(np.array([np.diag(d.cov_body) for d in used])),
-            np.array([d.degenerate for d in used]), formats)
+    d = result.diagnostics
+    if len(d):
+        sel = (d.n_kept > 0) & (d.filter == d.filter[0])  # the first pre-alignment's scans
+        if sel.any():
+            written += plot_icp_diagnostics(
+                plot_dir, (d.t_ns[sel] - t0) * 1e-9, d.n_kept[sel], d.residual_rms_m[sel],
+                np.sqrt(np.diagonal(d.cov_body[sel], axis1=1, axis2=2)), d.degenerate[sel], formats)
     return written

@@ -16,7 +16,7 @@ The pipeline is pure computation: the caller reads the log and writes the output
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -140,6 +140,51 @@ class ScanDiagnostics:
     T_world_body_icp: np.ndarray  # (4, 4) the measured body pose (NaN when no measurement)
 
 
+DIAGNOSTIC_COLUMNS: dict[str, tuple[tuple[int, ...], type]] = {
+    "t_ns": ((), np.int64), "filter": ((), np.int8), "used": ((), np.bool_),
+    "map_version": ((), np.int64), "map_points": ((), np.int64), "n_candidates": ((), np.int64),
+    "n_kept": ((), np.int64), "n_rejected_distance": ((), np.int64),
+    "n_rejected_normal": ((), np.int64), "residual_rms_m": ((), np.float64),
+    "iterations": ((), np.int64), "eigenvalues_A": ((6,), np.float64),
+    "cov_body": ((6, 6), np.float64), "degenerate": ((), np.bool_),
+    "n_unobservable": ((), np.int64), "unobservable_body": ((6, 6), np.float64),
+    "n_weak": ((), np.int64), "T_world_body_icp": ((4, 4), np.float64),
+}
+
+
+class DiagnosticsTable:
+    """Per-scan :class:`ScanDiagnostics` kept column by column (compact; see ``DIAGNOSTIC_COLUMNS``).
+
+    Columns read as arrays by attribute; ``filter`` holds an index into :data:`FILTERS`
+    (:meth:`filter_names` gives the names); ``unobservable_body`` rows are NaN-padded to 6.
+    """
+
+    def __init__(self, rows: RowsFactory | None = None) -> None:
+        new = rows or Rows
+        self._cols = {k: new(shape, dtype) for k, (shape, dtype) in DIAGNOSTIC_COLUMNS.items()}
+
+    def append(self, d: ScanDiagnostics) -> None:
+        unobs = np.full((6, 6), np.nan)
+        unobs[: d.unobservable_body.shape[0]] = d.unobservable_body
+        values = {k: getattr(d, k) for k in DIAGNOSTIC_COLUMNS if hasattr(d, k)}
+        values.update(filter=FILTERS.index(d.filter), unobservable_body=unobs,
+                      n_unobservable=d.unobservable_body.shape[0])
+        for k, col in self._cols.items():
+            col.append(values[k])
+
+    def __len__(self) -> int:
+        return len(self._cols["t_ns"])
+
+    def filter_names(self) -> list[str]:
+        return [FILTERS[i] for i in self._cols["filter"].array]
+
+    def __getattr__(self, key: str) -> np.ndarray:
+        cols = self.__dict__.get("_cols", {})
+        if key in cols:
+            return cols[key].array
+        raise AttributeError(key)
+
+
 class Rows:
     """An append-only stack of equally shaped rows in one growing array (amortised doubling).
 
@@ -167,6 +212,9 @@ class Rows:
         return self._a[: self._n]
 
 
+RowsFactory = Callable[..., "Rows"]  # (row_shape, dtype) -> an append-only row store
+
+
 class FilterTrack:
     """What one filter produced: posterior poses at scan times and each update's gain.
 
@@ -175,11 +223,12 @@ class FilterTrack:
     ``P`` (m, 6, 6) in the filter's own convention.
     """
 
-    def __init__(self, name: str) -> None:
+    def __init__(self, name: str, rows: RowsFactory | None = None) -> None:
         self.name = name
-        self._rows = {"t_ns": Rows((), np.int64), "T": Rows((4, 4)), "P_body": Rows((6, 6)),
-                      "update_t_ns": Rows((), np.int64), "K": Rows((6, 6)),
-                      "innovation": Rows((6,)), "correction": Rows((6,)), "P": Rows((6, 6))}
+        new = rows or Rows
+        self._rows = {"t_ns": new((), np.int64), "T": new((4, 4)), "P_body": new((6, 6)),
+                      "update_t_ns": new((), np.int64), "K": new((6, 6)),
+                      "innovation": new((6,)), "correction": new((6,)), "P": new((6, 6))}
 
     def record(self, t_ns: int, T: np.ndarray, P_body: np.ndarray) -> None:
         for key, value in (("t_ns", t_ns), ("T", T), ("P_body", P_body)):
@@ -208,11 +257,13 @@ class IcpLocalizer:
         prior_map: the map, or ``None`` to build it from the first scan at the initial pose.
         filters: names among ``("iekf", "mekf")``.
         have_odometry: False when the log has no odometry: constant-velocity prediction.
+        rows: where per-scan results are kept (default in memory; a caller may spool them).
     """
 
     def __init__(self, cfg: IcpRunConfig, *, T_world_body0: np.ndarray, t0_ns: int,
                  T_body_sensor: np.ndarray, prior_map: IcpMap | None,
-                 filters: Sequence[str] = FILTERS, have_odometry: bool = True) -> None:
+                 filters: Sequence[str] = FILTERS, have_odometry: bool = True,
+                 rows: RowsFactory | None = None) -> None:
         unknown = [f for f in filters if f not in FILTERS]
         if unknown or not filters:
             raise ConfigError(f"filters: expected some of {list(FILTERS)}, got {list(filters)}")
@@ -240,8 +291,8 @@ class IcpLocalizer:
                 self.filters[name] = MultiplicativeEKF(
                     T0[:3, :3].copy(), T0[:3, 3].copy(), mekf_P_from_body(P0, T0[:3, :3]),
                     self.Q_wheels, transition=c.transition, keep_history=False)
-        self.tracks = {name: FilterTrack(name) for name in filters}
-        self.diagnostics: list[ScanDiagnostics] = []
+        self.tracks = {name: FilterTrack(name, rows) for name in filters}
+        self.diagnostics = DiagnosticsTable(rows)
         self.t_ns = int(t0_ns)
         zero = np.zeros(3)
         # held body twist (ω, µ) and its noise density, per filter (constant velocity differs)

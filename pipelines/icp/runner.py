@@ -31,7 +31,8 @@ from formats.decode import depth_to_cloud
 from formats.errors import PipelineError
 from pipelines import lie
 from pipelines.icp.localizer import (
-    FILTERS, FilterTrack, IcpLocalizer, IcpRunConfig, Rows, ScanDiagnostics, pose_from_xyz_rpy,
+    FILTERS, DiagnosticsTable, FilterTrack, IcpLocalizer, IcpRunConfig, Rows, RowsFactory,
+    pose_from_xyz_rpy,
 )
 from pipelines.icp.map import IcpMap
 
@@ -90,7 +91,7 @@ class IcpRunResult:
     """What a run produced (all in memory: poses at scan rate, diagnostics per scan)."""
 
     tracks: dict[str, FilterTrack]
-    diagnostics: list[ScanDiagnostics]
+    diagnostics: DiagnosticsTable
     ground_truth: r.Trajectory | None
     counts: dict[str, int]
     odometry_source: str
@@ -121,12 +122,14 @@ class IcpRun:
             ``None`` for ``cfg.initial_pose_xyz_rpy``.
         static_tf: the log's static transforms (read before the run).
         body_frame: the robot body frame of the extrinsic lookup.
+        rows: where per-scan results are kept (default in memory; ``scanloc run`` spools them to
+            disk so memory stays flat in log length).
     """
 
     def __init__(self, cfg: IcpRunConfig, *, roles: Mapping[str, str], prior_map: IcpMap | None,
                  filters: Iterable[str] = FILTERS, initial: tuple[int, np.ndarray] | None = None,
                  static_tf: StaticTransforms | None = None, body_frame: str = "base_link",
-                 world_frame: str = "world") -> None:
+                 world_frame: str = "world", rows: RowsFactory | None = None) -> None:
         self.cfg = cfg
         self.filters = tuple(filters)
         self.prior_map = prior_map
@@ -139,7 +142,8 @@ class IcpRun:
         self.camera_info: r.CameraInfo | None = None
         self.pending_depth: tuple[int, r.DepthImage] | None = None
         self.wheel_idx: tuple[int, int] | None = None
-        self.gt = {"t_ns": Rows((), np.int64), "xyz": Rows((3,)), "quat_xyzw": Rows((4,))}
+        self.rows = rows or Rows
+        self.gt = {"t_ns": self.rows((), np.int64), "xyz": self.rows((3,)), "quat_xyzw": self.rows((4,))}
         self.notes: list[str] = []
         if self.odometry_source == "none":
             self.notes.append("no odometry: constant-velocity prediction "
@@ -192,7 +196,7 @@ class IcpRun:
             self.localizer = IcpLocalizer(
                 self.cfg, T_world_body0=T0, t0_ns=t_ns, T_body_sensor=self._extrinsic(frame_id),
                 prior_map=self.prior_map, filters=self.filters,
-                have_odometry=self.odometry_source != "none")
+                have_odometry=self.odometry_source != "none", rows=self.rows)
         return self.localizer
 
     def _extrinsic(self, sensor_frame: str | None) -> np.ndarray:
