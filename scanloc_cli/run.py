@@ -123,6 +123,7 @@ def run(log_path: Path, pipeline: str, filter_name: str, map_path: Path | None,
     Output files are listed in the README (section "scanloc run outputs").
     """
     from formats.logreader import detect_format, open_log
+    from formats.spool import Spool
     from pipelines.icp.runner import DEPTH_ROLES, IcpRun
 
     detect_format(log_path)  # missing path / unknown format: a one-line usage error, first
@@ -134,66 +135,67 @@ def run(log_path: Path, pipeline: str, filter_name: str, map_path: Path | None,
     prior_map, map_note = _load_map(map_path, map_from_first_scan, log_path, cfg)
     kwargs = open_log_kwargs(params)
     out_dir.mkdir(parents=True, exist_ok=True)
-    with open_log(log_path, **kwargs) as log:
-        roles = log.resolve_roles(required=[], optional=RUN_ROLES)
-        if "depth_points" in roles and "depth_image" in roles and "depth_image" not in kwargs["topic_overrides"]:
-            del roles["depth_image"]  # both present: the organized cloud is used
-        if not any(r in roles for r in DEPTH_ROLES):
-            raise TopicError(f"{log_path}: no depth topic: need an organized PointCloud2 or a "
-                             "16UC1/32FC1 Image (+ CameraInfo); use --topic depth_points=/name")
-        if "depth_image" in roles and "camera_info" not in roles:
-            raise TopicError(f"{log_path}: depth image {roles['depth_image']} has no CameraInfo topic; "
-                             "use --topic camera_info=/name")
-        tf, initial, pre_stats = _prepass(log_path, kwargs, roles)
-        world_frame = initial[2] if initial and initial[2] else "world"
-        icp_run = IcpRun(cfg, roles=roles, prior_map=prior_map, filters=filters,
-                         initial=None if initial is None else initial[:2], static_tf=tf,
-                         world_frame=world_frame)
-        main_roles = {k: v for k, v in roles.items() if k != "tf_static"
-                      and not (k in ("wheel_encoders", "odom") and k != icp_run.odometry_source)
-                      and not (k == "imu" and not cfg.use_imu_gyro)}
-        status, error = "complete", None
-        try:
-            for m in progress(log.messages(main_roles), desc="scanloc run", unit="msg"):
-                try:
-                    used = icp_run.feed(m.role, m.t_ns, m.record)
-                except DataError as err:
-                    if isinstance(err, PipelineError) and not kwargs["skip_bad"]:
-                        raise
-                    if not kwargs["skip_bad"]:
-                        raise LogFormatError(log_path, str(err), topic=m.topic, index=m.index) from err
-                    log.reject(m, str(err))
-                    continue
-                if not used:
-                    log.reject(m, "not usable by the icp pipeline")
-        except (DataError, KeyboardInterrupt) as err:
-            status, error = "partial", err
-        stats = {t: s.as_dict() for t, s in log.stats.items()}
-        stats.update(pre_stats)
-        read_error = getattr(log, "read_error", None)
-    if icp_run.localizer is None:
+    with Spool(out_dir) as spool:  # per-scan results go to disk: memory flat in log length
+        with open_log(log_path, **kwargs) as log:
+            roles = log.resolve_roles(required=[], optional=RUN_ROLES)
+            if "depth_points" in roles and "depth_image" in roles and "depth_image" not in kwargs["topic_overrides"]:
+                del roles["depth_image"]  # both present: the organized cloud is used
+            if not any(r in roles for r in DEPTH_ROLES):
+                raise TopicError(f"{log_path}: no depth topic: need an organized PointCloud2 or a "
+                                 "16UC1/32FC1 Image (+ CameraInfo); use --topic depth_points=/name")
+            if "depth_image" in roles and "camera_info" not in roles:
+                raise TopicError(f"{log_path}: depth image {roles['depth_image']} has no CameraInfo topic; "
+                                 "use --topic camera_info=/name")
+            tf, initial, pre_stats = _prepass(log_path, kwargs, roles)
+            world_frame = initial[2] if initial and initial[2] else "world"
+            icp_run = IcpRun(cfg, roles=roles, prior_map=prior_map, filters=filters,
+                             initial=None if initial is None else initial[:2], static_tf=tf,
+                             world_frame=world_frame, rows=spool)
+            main_roles = {k: v for k, v in roles.items() if k != "tf_static"
+                          and not (k in ("wheel_encoders", "odom") and k != icp_run.odometry_source)
+                          and not (k == "imu" and not cfg.use_imu_gyro)}
+            status, error = "complete", None
+            try:
+                for m in progress(log.messages(main_roles), desc="scanloc run", unit="msg"):
+                    try:
+                        used = icp_run.feed(m.role, m.t_ns, m.record)
+                    except DataError as err:
+                        if isinstance(err, PipelineError) and not kwargs["skip_bad"]:
+                            raise
+                        if not kwargs["skip_bad"]:
+                            raise LogFormatError(log_path, str(err), topic=m.topic, index=m.index) from err
+                        log.reject(m, str(err))
+                        continue
+                    if not used:
+                        log.reject(m, "not usable by the icp pipeline")
+            except (DataError, KeyboardInterrupt) as err:
+                status, error = "partial", err
+            stats = {t: s.as_dict() for t, s in log.stats.items()}
+            stats.update(pre_stats)
+            read_error = getattr(log, "read_error", None)
+        if icp_run.localizer is None:
+            if error is not None:
+                raise error
+            raise PipelineError(f"{log_path}: no scans or odometry to localize with on {sorted(main_roles.values())}")
+        result = icp_run.result()
+        extra = {"status": status, "error": None if error is None else str(error) or type(error).__name__,
+                 "read_error": None if read_error is None else str(read_error),
+                 "filters": list(filters), "roles": roles,
+                 "roles_read": sorted([*main_roles, *(["tf_static"] if "tf_static" in roles else [])]),
+                 "odometry_source": result.odometry_source,
+                 "notes": result.notes, "counts": result.counts, "map": map_note}
+        created_by = "scanloc " + " ".join(shlex.quote(a) for a in sys.argv[1:]) if sys.argv else None
+        write_outputs(out_dir, result, cfg, log_path=log_path, stats=stats, extra=extra,
+                      wall_time_s=time.perf_counter() - started, started_utc=started_utc,
+                      created_by=created_by,
+                      plots=() if no_plots else (("png", "pdf") if plot_pdf else ("png",)))
         if error is not None:
             raise error
-        raise PipelineError(f"{log_path}: no scans or odometry to localize with on {sorted(main_roles.values())}")
-    result = icp_run.result()
-    extra = {"status": status, "error": None if error is None else str(error) or type(error).__name__,
-             "read_error": None if read_error is None else str(read_error),
-             "filters": list(filters), "roles": roles,
-             "roles_read": sorted([*main_roles, *(["tf_static"] if "tf_static" in roles else [])]),
-             "odometry_source": result.odometry_source,
-             "notes": result.notes, "counts": result.counts, "map": map_note}
-    created_by = "scanloc " + " ".join(shlex.quote(a) for a in sys.argv[1:]) if sys.argv else None
-    write_outputs(out_dir, result, cfg, log_path=log_path, stats=stats, extra=extra,
-                  wall_time_s=time.perf_counter() - started, started_utc=started_utc,
-                  created_by=created_by,
-                  plots=() if no_plots else (("png", "pdf") if plot_pdf else ("png",)))
-    if error is not None:
-        raise error
-    for name in filters:
-        n = len(result.tracks[name].t_ns)
-        click.echo(f"{name}: {n} poses -> {out_dir / f'trajectory_{name}.tum'}", err=True)
-    for note in result.notes:
-        click.echo(f"note: {note}", err=True)
+        for name in filters:
+            n = len(result.tracks[name].t_ns)
+            click.echo(f"{name}: {n} poses -> {out_dir / f'trajectory_{name}.tum'}", err=True)
+        for note in result.notes:
+            click.echo(f"note: {note}", err=True)
 
 
 def write_outputs(out_dir: Path, result: Any, cfg: Any, *, log_path: Path, stats: dict,
