@@ -104,8 +104,8 @@ class IcpRunResult:
         T = tr.T
         quats = np.array([lie.matrix_to_quat(R) for R in T[:, :3, :3]]).reshape(-1, 4)
         return r.Trajectory(
-            t_ns=tr.t_ns.copy(), xyz=T[:, :3, 3].copy(), quat_xyzw=quats,
-            frame_id=self.world_frame, cov=tr.P_body.copy(),
+            t_ns=tr.t_ns, xyz=T[:, :3, 3], quat_xyzw=quats,  # views: the store may be on disk
+            frame_id=self.world_frame, cov=tr.P_body,
             cov_order=("roll", "pitch", "yaw", "x", "y", "z"), cov_frame="body",
             meta={"filter": name, "odometry": self.odometry_source})
 
@@ -242,7 +242,7 @@ class IcpRun:
             raise PipelineError("icp: the log held no depth scans or odometry to localize with")
         gt = None
         if len(self.gt["t_ns"]):
-            gt = r.Trajectory(**{k: v.array.copy() for k, v in self.gt.items()}, frame_id=self.world_frame)
+            gt = r.Trajectory(**{k: v.array for k, v in self.gt.items()}, frame_id=self.world_frame)
         return IcpRunResult(tracks=self.localizer.tracks, diagnostics=self.localizer.diagnostics,
                             ground_truth=gt, counts=dict(self.localizer.counts),
                             odometry_source=self.odometry_source, world_frame=self.world_frame,
