@@ -11,6 +11,8 @@ import numpy as np
 from formats.atomic import atomic_write
 from formats.covariance_io import write_npz
 
+CHUNK_ROWS = 4096
+
 
 def _cell(v: Any) -> str:
     if isinstance(v, (bool, np.bool_)):
@@ -35,11 +37,12 @@ def write_csv(path: str | os.PathLike[str], columns: Mapping[str, Sequence[Any]]
         raise ValueError(f"table columns differ in length: {sorted(lengths)}")
     n = lengths.pop() if lengths else 0
     names = list(columns)
-    lines = [",".join(names)]
     cols = [columns[k] for k in names]
-    lines += [",".join(_cell(c[i]) for c in cols) for i in range(n)]
     with atomic_write(path, "w") as f:
-        f.write("\n".join(lines) + "\n")
+        f.write(",".join(names) + "\n")
+        for i in range(0, n, CHUNK_ROWS):  # a chunk of rows at a time: memory flat in table length
+            rows = range(i, min(i + CHUNK_ROWS, n))
+            f.write("".join(",".join(_cell(c[r]) for c in cols) + "\n" for r in rows))
 
 
 def write_arrays(path: str | os.PathLike[str], arrays: Mapping[str, np.ndarray]) -> None:

@@ -19,11 +19,10 @@ Header lines scanloc writes (all optional when reading)::
 
 from __future__ import annotations
 
-import io
 import math
 import os
 import re
-from collections.abc import Iterable
+from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import TextIO
 
@@ -213,28 +212,37 @@ def read_tum(source: Source, *, frame_id: str = "map") -> Trajectory:
     return parse_tum(source.read(), source=name, frame_id=frame_id)
 
 
+CHUNK_ROWS = 4096  # poses formatted at a time when writing (memory flat in trajectory length)
+
+
+def _tum_chunks(traj: Trajectory, comments: Iterable[str], header: bool, name: object) -> Iterator[str]:
+    t_ns, xyz, quat = _validated(traj, name)
+    head = []
+    if header:
+        head.append(HEADER + "\n")
+        head.append(f"# frame_id: {traj.frame_id}\n")
+        for key in sorted(traj.meta):
+            head.append(f"# meta.{key}: {_one_line(str(traj.meta[key]))}\n")
+    for c in comments:
+        head.append(f"# {_one_line(c)}\n")
+    yield "".join(head)
+    for i in range(0, t_ns.shape[0], CHUNK_ROWS):
+        j = i + CHUNK_ROWS
+        # repr(float) is the shortest string that round-trips exactly.
+        yield "".join(f"{format_stamp_ns(t)} {p[0]!r} {p[1]!r} {p[2]!r} "
+                      f"{q[0]!r} {q[1]!r} {q[2]!r} {q[3]!r}\n"
+                      for t, p, q in zip(t_ns[i:j].tolist(), xyz[i:j].tolist(), quat[i:j].tolist()))
+
+
 def format_tum(traj: Trajectory, *, comments: Iterable[str] = (), header: bool = True,
                name: object = "<trajectory>") -> str:
     """TUM text for ``traj`` (see :func:`write_tum`); ``name`` appears in error messages."""
-    t_ns, xyz, quat = _validated(traj, name)
-    out = io.StringIO()
-    if header:
-        out.write(HEADER + "\n")
-        out.write(f"# frame_id: {traj.frame_id}\n")
-        for key in sorted(traj.meta):
-            out.write(f"# meta.{key}: {_one_line(str(traj.meta[key]))}\n")
-    for c in comments:
-        out.write(f"# {_one_line(c)}\n")
-    # repr(float) is the shortest string that round-trips exactly.
-    for t, p, q in zip(t_ns.tolist(), xyz.tolist(), quat.tolist()):
-        out.write(f"{format_stamp_ns(t)} {p[0]!r} {p[1]!r} {p[2]!r} "
-                  f"{q[0]!r} {q[1]!r} {q[2]!r} {q[3]!r}\n")
-    return out.getvalue()
+    return "".join(_tum_chunks(traj, comments, header, name))
 
 
 def write_tum(path: str | os.PathLike[str] | TextIO, traj: Trajectory, *,
               comments: Iterable[str] = (), header: bool = True) -> None:
-    """Write ``traj`` as a TUM file, atomically, loss-free.
+    """Write ``traj`` as a TUM file, atomically, loss-free, a chunk of poses at a time.
 
     Args:
         path: Destination path (written atomically) or an open text file.
@@ -247,12 +255,17 @@ def write_tum(path: str | os.PathLike[str] | TextIO, traj: Trajectory, *,
             unit within 1e-6, or stamps do not strictly increase (a file we could not read back).
     """
     name = path if isinstance(path, (str, os.PathLike)) else getattr(path, "name", "<stream>")
-    text = format_tum(traj, comments=comments, header=header, name=name)
+    chunks = _tum_chunks(traj, comments, header, name)
+    first = next(chunks)  # validates before anything is written
     if isinstance(path, (str, os.PathLike)):
         with atomic_write(path, "w") as f:
-            f.write(text)
+            f.write(first)
+            for chunk in chunks:
+                f.write(chunk)
     else:
-        path.write(text)
+        path.write(first)
+        for chunk in chunks:
+            path.write(chunk)
 
 
 def _one_line(s: str) -> str:
