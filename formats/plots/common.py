@@ -49,10 +49,29 @@ def seconds(t_ns: np.ndarray, t0_ns: int) -> np.ndarray:
     return (np.asarray(t_ns, dtype=np.int64) - t0_ns) * 1e-9
 
 
+MAX_PLOT_POINTS = 20000
+
+
+def thin(n: int, max_points: int = MAX_PLOT_POINTS) -> slice:
+    """A stride slice keeping at most ``max_points`` of ``n`` evenly spaced samples."""
+    step = max(1, -(-n // max_points))
+    return slice(None, None, step) if n else slice(None)
+
+
+def _thinned(traj: Trajectory) -> Trajectory:
+    sl = thin(len(traj))
+    if sl.step in (None, 1):
+        return traj
+    return Trajectory(np.asarray(traj.t_ns)[sl], np.asarray(traj.xyz)[sl],
+                      np.asarray(traj.quat_xyzw)[sl], traj.frame_id)
+
+
 def plot_poses(out: Path, gt: Trajectory | None, named: Sequence[tuple[str, Trajectory]],
                formats: tuple[str, ...] = ("png", "pdf")) -> list[Path]:
     """Overhead XY view (``trajectories_xy``), x/y/z (``xyz_time``) and roll/pitch/yaw
     (``rpy_time``) against time, each estimate labelled, ground truth dashed when given."""
+    gt = _thinned(gt) if gt is not None else None  # long logs: a drawable number of points
+    named = [(label, _thinned(traj)) for label, traj in named]
     firsts = [int(t.t_ns[0]) for _, t in named if len(t)] + ([int(gt.t_ns[0])] if gt is not None and len(gt) else [])
     t0 = min(firsts) if firsts else 0
     written: list[Path] = []
