@@ -81,6 +81,7 @@ def plot_errors(out: Path, t0_ns: int, series: Sequence[EvalSeries]) -> list[Pat
             continue
         t = seconds(s.est.t_ns, t0_ns)
         fig, axes = plt.subplots(3, 2, figsize=(10, 7), sharex=True)
+        fig.subplots_adjust(wspace=0.35)  # room for the right column's y labels
         for k, name in enumerate(s.xi_names):
             a = axes[k % 3, k // 3]
             a.fill_between(t, -3 * s.sigma[:, k], 3 * s.sigma[:, k], color="tab:blue",
