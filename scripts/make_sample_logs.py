@@ -11,6 +11,7 @@ are skipped.
 from __future__ import annotations
 
 import argparse
+import json
 import shlex
 import sys
 from dataclasses import dataclass
@@ -60,6 +61,26 @@ LOGS = (
 )
 
 
+# Libraries whose output bytes the logs depend on (container encoders, compressors, the
+# simulator's maths and JPEG encoder); byte identity is promised for the same versions only.
+WRITER_LIBRARIES = ("rosbags", "mcap", "mcap-ros1-support", "mcap-ros2-support", "zstandard",
+                    "lz4", "numpy", "scipy", "opencv-python-headless")
+VERSIONS_FILE = "writer_versions.json"
+
+
+def writer_versions() -> dict[str, str | None]:
+    """Installed versions of :data:`WRITER_LIBRARIES` (``None`` when not installed)."""
+    from importlib import metadata
+
+    out: dict[str, str | None] = {}
+    for name in WRITER_LIBRARIES:
+        try:
+            out[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            out[name] = None
+    return out
+
+
 def _size(path: Path) -> int:
     if path.is_dir():
         return sum(p.stat().st_size for p in path.rglob("*") if p.is_file())
@@ -81,7 +102,8 @@ def readme(rows: list[tuple[SampleLog, list[Path], list[str]]]) -> str:
         "Small simulated logs with exact ground truth (`/mocap/pose` or the scenario's own truth",
         "topics), made by `scanloc simulate`; see `docs/simulate.md` for every scenario's world,",
         "sensors and noise. Regenerate them all with `python scripts/make_sample_logs.py`; the",
-        "test suite regenerates each and checks the bytes are identical.",
+        "test suite regenerates each and checks the bytes are identical when the installed",
+        f"writer libraries match `{VERSIONS_FILE}` (else it checks topics and message counts).",
         "",
         "| file | scenario | format | seed | duration | topics | size | side files | what it tests |",
         "|---|---|---|---|---|---|---|---|---|",
@@ -123,6 +145,8 @@ def main(argv: list[str] | None = None) -> int:
         rows.append((entry, paths, topics))
     if args.only is None:
         (args.out / "README.md").write_text(readme(rows), encoding="utf-8")
+    (args.out / VERSIONS_FILE).write_text(json.dumps(writer_versions(), indent=2, sort_keys=True)
+                                          + "\n", encoding="utf-8")
     return 0
 
 
