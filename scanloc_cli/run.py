@@ -120,7 +120,7 @@ def run(log_path: Path, pipeline: str, filter_name: str, map_path: Path | None,
         out_dir: Path, no_plots: bool, plot_pdf: bool, **params: Any) -> None:
     """Localize the robot of LOG_PATH (MCAP, ROS 1 bag, ROS 2 bag folder) and write --out.
 
-    Output files are listed in the README (section "scanloc run outputs").
+    Output files are listed in the README (section "scanloc run --pipeline icp").
     """
     from formats.logreader import detect_format, open_log
     from formats.spool import Spool
