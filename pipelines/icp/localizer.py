@@ -16,7 +16,7 @@ The pipeline is pure computation: the caller reads the log and writes the output
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -140,51 +140,6 @@ class ScanDiagnostics:
     T_world_body_icp: np.ndarray  # (4, 4) the measured body pose (NaN when no measurement)
 
 
-DIAGNOSTIC_COLUMNS: dict[str, tuple[tuple[int, ...], type]] = {
-    "t_ns": ((), np.int64), "filter": ((), np.int8), "used": ((), np.bool_),
-    "map_version": ((), np.int64), "map_points": ((), np.int64), "n_candidates": ((), np.int64),
-    "n_kept": ((), np.int64), "n_rejected_distance": ((), np.int64),
-    "n_rejected_normal": ((), np.int64), "residual_rms_m": ((), np.float64),
-    "iterations": ((), np.int64), "eigenvalues_A": ((6,), np.float64),
-    "cov_body": ((6, 6), np.float64), "degenerate": ((), np.bool_),
-    "n_unobservable": ((), np.int64), "unobservable_body": ((6, 6), np.float64),
-    "n_weak": ((), np.int64), "T_world_body_icp": ((4, 4), np.float64),
-}
-
-
-class DiagnosticsTable:
-    """Per-scan :class:`ScanDiagnostics` kept column by column (compact; see ``DIAGNOSTIC_COLUMNS``).
-
-    Columns read as arrays by attribute; ``filter`` holds an index into :data:`FILTERS`
-    (:meth:`filter_names` gives the names); ``unobservable_body`` rows are NaN-padded to 6.
-    """
-
-    def __init__(self, rows: RowsFactory | None = None) -> None:
-        new = rows or Rows
-        self._cols = {k: new(shape, dtype) for k, (shape, dtype) in DIAGNOSTIC_COLUMNS.items()}
-
-    def append(self, d: ScanDiagnostics) -> None:
-        unobs = np.full((6, 6), np.nan)
-        unobs[: d.unobservable_body.shape[0]] = d.unobservable_body
-        values = {k: getattr(d, k) for k in DIAGNOSTIC_COLUMNS if hasattr(d, k)}
-        values.update(filter=FILTERS.index(d.filter), unobservable_body=unobs,
-                      n_unobservable=d.unobservable_body.shape[0])
-        for k, col in self._cols.items():
-            col.append(values[k])
-
-    def __len__(self) -> int:
-        return len(self._cols["t_ns"])
-
-    def filter_names(self) -> list[str]:
-        return [FILTERS[i] for i in self._cols["filter"].array]
-
-    def __getattr__(self, key: str) -> np.ndarray:
-        cols = self.__dict__.get("_cols", {})
-        if key in cols:
-            return cols[key].array
-        raise AttributeError(key)
-
-
 class Rows:
     """An append-only stack of equally shaped rows in one growing array (amortised doubling).
 
@@ -215,7 +170,72 @@ class Rows:
 RowsFactory = Callable[..., "Rows"]  # (row_shape, dtype) -> an append-only row store
 
 
-class FilterTrack:
+class Columns:
+    """Named row stores (one per column, from ``spec``: name -> (row shape, dtype)), read back
+    as arrays by attribute."""
+
+    def __init__(self, spec: Mapping[str, tuple[tuple[int, ...], type]],
+                 rows: RowsFactory | None = None) -> None:
+        new = rows or Rows
+        self._cols = {k: new(shape, dtype) for k, (shape, dtype) in spec.items()}
+
+    def append_row(self, values: Mapping[str, object]) -> None:
+        """Append one value to each named column."""
+        for k, v in values.items():
+            self._cols[k].append(v)
+
+    def __len__(self) -> int:
+        return len(next(iter(self._cols.values())))
+
+    def __getattr__(self, key: str) -> np.ndarray:
+        cols = self.__dict__.get("_cols", {})
+        if key in cols:
+            return cols[key].array
+        raise AttributeError(key)
+
+
+DIAGNOSTIC_COLUMNS: dict[str, tuple[tuple[int, ...], type]] = {
+    "t_ns": ((), np.int64), "filter": ((), np.int8), "used": ((), np.bool_),
+    "map_version": ((), np.int64), "map_points": ((), np.int64), "n_candidates": ((), np.int64),
+    "n_kept": ((), np.int64), "n_rejected_distance": ((), np.int64),
+    "n_rejected_normal": ((), np.int64), "residual_rms_m": ((), np.float64),
+    "iterations": ((), np.int64), "eigenvalues_A": ((6,), np.float64),
+    "cov_body": ((6, 6), np.float64), "degenerate": ((), np.bool_),
+    "n_unobservable": ((), np.int64), "unobservable_body": ((6, 6), np.float64),
+    "n_weak": ((), np.int64), "T_world_body_icp": ((4, 4), np.float64),
+}
+
+
+class DiagnosticsTable(Columns):
+    """Per-scan :class:`ScanDiagnostics` kept column by column (compact; see ``DIAGNOSTIC_COLUMNS``).
+
+    Columns read as arrays by attribute; ``filter`` holds an index into :data:`FILTERS`
+    (:meth:`filter_names` gives the names); ``unobservable_body`` rows are NaN-padded to 6.
+    """
+
+    def __init__(self, rows: RowsFactory | None = None) -> None:
+        super().__init__(DIAGNOSTIC_COLUMNS, rows)
+
+    def append(self, d: ScanDiagnostics) -> None:
+        unobs = np.full((6, 6), np.nan)
+        unobs[: d.unobservable_body.shape[0]] = d.unobservable_body
+        values = {k: getattr(d, k) for k in DIAGNOSTIC_COLUMNS if hasattr(d, k)}
+        values.update(filter=FILTERS.index(d.filter), unobservable_body=unobs,
+                      n_unobservable=d.unobservable_body.shape[0])
+        self.append_row(values)
+
+    def filter_names(self) -> list[str]:
+        return [FILTERS[i] for i in self.filter]
+
+
+TRACK_COLUMNS: dict[str, tuple[tuple[int, ...], type]] = {
+    "t_ns": ((), np.int64), "T": ((4, 4), np.float64), "P_body": ((6, 6), np.float64),
+    "update_t_ns": ((), np.int64), "K": ((6, 6), np.float64), "innovation": ((6,), np.float64),
+    "correction": ((6,), np.float64), "P": ((6, 6), np.float64),
+}
+
+
+class FilterTrack(Columns):
     """What one filter produced: posterior poses at scan times and each update's gain.
 
     Arrays (``n`` poses, ``m`` updates): ``t_ns`` (n,), ``T`` (n, 4, 4), ``P_body`` (n, 6, 6);
@@ -224,26 +244,15 @@ class FilterTrack:
     """
 
     def __init__(self, name: str, rows: RowsFactory | None = None) -> None:
+        super().__init__(TRACK_COLUMNS, rows)
         self.name = name
-        new = rows or Rows
-        self._rows = {"t_ns": new((), np.int64), "T": new((4, 4)), "P_body": new((6, 6)),
-                      "update_t_ns": new((), np.int64), "K": new((6, 6)),
-                      "innovation": new((6,)), "correction": new((6,)), "P": new((6, 6))}
 
     def record(self, t_ns: int, T: np.ndarray, P_body: np.ndarray) -> None:
-        for key, value in (("t_ns", t_ns), ("T", T), ("P_body", P_body)):
-            self._rows[key].append(value)
+        self.append_row({"t_ns": t_ns, "T": T, "P_body": P_body})
 
     def record_update(self, t_ns: int, rec: UpdateRecord) -> None:
-        for key, value in (("update_t_ns", t_ns), ("K", rec.K), ("innovation", rec.innovation),
-                           ("correction", rec.correction), ("P", rec.P)):
-            self._rows[key].append(value)
-
-    def __getattr__(self, key: str) -> np.ndarray:
-        rows = self.__dict__.get("_rows", {})
-        if key in rows:
-            return rows[key].array
-        raise AttributeError(key)
+        self.append_row({"update_t_ns": t_ns, "K": rec.K, "innovation": rec.innovation,
+                         "correction": rec.correction, "P": rec.P})
 
 
 class IcpLocalizer:

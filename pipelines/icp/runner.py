@@ -31,7 +31,7 @@ from formats.decode import depth_to_cloud
 from formats.errors import PipelineError
 from pipelines import lie
 from pipelines.icp.localizer import (
-    FILTERS, DiagnosticsTable, FilterTrack, IcpLocalizer, IcpRunConfig, Rows, RowsFactory,
+    FILTERS, Columns, DiagnosticsTable, FilterTrack, IcpLocalizer, IcpRunConfig, Rows, RowsFactory,
     pose_from_xyz_rpy,
 )
 from pipelines.icp.map import IcpMap
@@ -143,7 +143,8 @@ class IcpRun:
         self.pending_depth: tuple[int, r.DepthImage] | None = None
         self.wheel_idx: tuple[int, int] | None = None
         self.rows = rows or Rows
-        self.gt = {"t_ns": self.rows((), np.int64), "xyz": self.rows((3,)), "quat_xyzw": self.rows((4,))}
+        self.gt = Columns({"t_ns": ((), np.int64), "xyz": ((3,), np.float64),
+                           "quat_xyzw": ((4,), np.float64)}, self.rows)
         self.notes: list[str] = []
         if self.odometry_source == "none":
             self.notes.append("no odometry: constant-velocity prediction "
@@ -157,8 +158,7 @@ class IcpRun:
         """Use one message; returns False if it was not usable (the caller counts it as rejected)."""
         if role == "ground_truth":
             T = pose_matrix(record)
-            for key, value in (("t_ns", t_ns), ("xyz", T[:3, 3]), ("quat_xyzw", lie.matrix_to_quat(T[:3, :3]))):
-                self.gt[key].append(value)
+            self.gt.append_row({"t_ns": t_ns, "xyz": T[:3, 3], "quat_xyzw": lie.matrix_to_quat(T[:3, :3])})
             return True
         if role == "tf_static":
             self.static_tf.add(record)
@@ -241,8 +241,9 @@ class IcpRun:
         if self.localizer is None:
             raise PipelineError("icp: the log held no depth scans or odometry to localize with")
         gt = None
-        if len(self.gt["t_ns"]):
-            gt = r.Trajectory(**{k: v.array for k, v in self.gt.items()}, frame_id=self.world_frame)
+        if len(self.gt):
+            gt = r.Trajectory(t_ns=self.gt.t_ns, xyz=self.gt.xyz, quat_xyzw=self.gt.quat_xyzw,
+                              frame_id=self.world_frame)
         return IcpRunResult(tracks=self.localizer.tracks, diagnostics=self.localizer.diagnostics,
                             ground_truth=gt, counts=dict(self.localizer.counts),
                             odometry_source=self.odometry_source, world_frame=self.world_frame,
