@@ -95,11 +95,11 @@ def organized_normals(
     k = int(radius_px)
     # measured: a gathered window element costs ~1/4 of an integral-image pixel (10 channels)
     if rows.shape[0] * (2 * k + 1) ** 2 < _GATHER_PER_PIXEL * xyz.shape[0] * xyz.shape[1]:
-        count, cov = _window_cov_gathered(xyz, rows, cols, k)
+        count, S = _window_cov_gathered(xyz, rows, cols, k)
     else:
-        count, cov = _window_cov_integral(xyz, rows, cols, k)
+        count, S = _window_cov_integral(xyz, rows, cols, k)
     ok = count >= min_points
-    normals = smallest_eigenvectors(cov)
+    normals = _smallest_eigenvectors_sym(*S)
     centre = xyz[rows, cols]
     flip = np.einsum("ij,ij->i", normals, np.nan_to_num(centre)) > 0.0  # must face the origin
     normals[flip] *= -1.0
@@ -109,10 +109,11 @@ def organized_normals(
 
 
 _GATHER_PER_PIXEL = 4
+_TRIU = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))  # order of the 6 covariance components
 
 
 def smallest_eigenvectors(C: np.ndarray) -> np.ndarray:
-    """Unit eigenvectors of the smallest eigenvalue of symmetric 3×3 matrices, ``(M, 3)``.
+    """Unit eigenvectors of the smallest eigenvalue of symmetric 3×3 matrices ``(M, 3, 3)``, ``(M, 3)``.
 
     Closed form, several times faster than a batched ``eigh``: the smallest eigenvalue by the
     trigonometric solution of the characteristic cubic (O. K. Smith, CACM 1961), then the null
@@ -121,34 +122,47 @@ def smallest_eigenvectors(C: np.ndarray) -> np.ndarray:
     ``numpy.linalg.eigh``. The sign is arbitrary.
     """
     C = np.asarray(C, dtype=np.float64)
-    with np.errstate(invalid="ignore"):
-        return _smallest_eigenvectors(C)
+    return _smallest_eigenvectors_sym(*(C[:, i, j] for i, j in _TRIU))
 
 
-def _smallest_eigenvectors(C: np.ndarray) -> np.ndarray:
-    q = np.trace(C, axis1=1, axis2=2) / 3.0
-    B = C - q[:, None, None] * np.eye(3)
-    p = np.sqrt(np.einsum("nij,nij->n", B, B) / 6.0)
-    safe_p = np.where(p > 0, p, 1.0)
-    r = np.clip(np.linalg.det(B / safe_p[:, None, None]) / 2.0, -1.0, 1.0)
-    lam_min = q + 2.0 * p * np.cos(np.arccos(r) / 3.0 + 2.0 * np.pi / 3.0)
-    M = C - lam_min[:, None, None] * np.eye(3)
-    cands = np.stack([np.cross(M[:, 0], M[:, 1]), np.cross(M[:, 0], M[:, 2]),
-                      np.cross(M[:, 1], M[:, 2])], axis=1)  # (M, 3, 3)
-    n2 = np.einsum("nkj,nkj->nk", cands, cands)
-    best = np.argmax(n2, axis=1)
-    v = cands[np.arange(C.shape[0]), best]
-    norm2 = n2[np.arange(C.shape[0]), best]
-    scale2 = np.einsum("nij,nij->n", M, M) ** 2
-    good = (p > 0) & (norm2 > 1e-12 * scale2) & np.isfinite(norm2)  # NaN windows: NaN below
-    out = np.empty((C.shape[0], 3))
-    out[good] = v[good] / np.sqrt(norm2[good])[:, None]
+def _smallest_eigenvectors_sym(
+    xx: np.ndarray, xy: np.ndarray, xz: np.ndarray, yy: np.ndarray, yz: np.ndarray, zz: np.ndarray
+) -> np.ndarray:
+    """:func:`smallest_eigenvectors` of ``[[xx, xy, xz], [xy, yy, yz], [xz, yz, zz]]``, each ``(M,)``.
+
+    Written out per component: no ``(M, 3, 3)`` temporaries, no batched ``det``/``cross`` calls.
+    """
+    with np.errstate(invalid="ignore", divide="ignore"):
+        q = (xx + yy + zz) / 3.0
+        b0, b1, b2 = xx - q, yy - q, zz - q  # B = C − q I
+        off2 = xy * xy + xz * xz + yz * yz
+        p = np.sqrt((b0 * b0 + b1 * b1 + b2 * b2 + 2.0 * off2) / 6.0)
+        det_B = b0 * (b1 * b2 - yz * yz) - xy * (xy * b2 - yz * xz) + xz * (xy * yz - b1 * xz)
+        r = np.clip(det_B / (2.0 * np.where(p > 0, p, 1.0) ** 3), -1.0, 1.0)
+        lam_min = q + 2.0 * p * np.cos(np.arccos(r) / 3.0 + 2.0 * np.pi / 3.0)
+        m0, m1, m2 = xx - lam_min, yy - lam_min, zz - lam_min  # M = C − λ I, rows (m0, xy, xz), ...
+        cands = np.stack([
+            np.stack([xy * yz - xz * m1, xz * xy - m0 * yz, m0 * m1 - xy * xy]),  # row0 × row1
+            np.stack([xy * m2 - xz * yz, xz * xz - m0 * m2, m0 * yz - xy * xz]),  # row0 × row2
+            np.stack([m1 * m2 - yz * yz, yz * xz - xy * m2, xy * yz - m1 * xz]),  # row1 × row2
+        ])  # (3 candidates, 3 components, M)
+        n2 = np.einsum("kjm,kjm->km", cands, cands)
+        best = np.argmax(n2, axis=0)
+        cols = np.arange(xx.shape[0])
+        v = cands[best, :, cols]  # (M, 3)
+        norm2 = n2[best, cols]
+        scale2 = (m0 * m0 + m1 * m1 + m2 * m2 + 2.0 * off2) ** 2
+        good = (p > 0) & (norm2 > 1e-12 * scale2) & np.isfinite(norm2)  # NaN windows: NaN below
+        out = np.empty((xx.shape[0], 3))
+        out[good] = v[good] / np.sqrt(norm2[good])[:, None]
     bad = ~good
     if bad.any():
-        finite = np.all(np.isfinite(C[bad]), axis=(1, 2))
+        C = np.stack([np.stack([xx, xy, xz]), np.stack([xy, yy, yz]), np.stack([xz, yz, zz])])
+        C = np.moveaxis(C[:, :, bad], -1, 0)
+        finite = np.all(np.isfinite(C), axis=(1, 2))
         fallback = np.full((int(bad.sum()), 3), np.nan)
         if finite.any():
-            fallback[finite] = np.linalg.eigh(C[bad][finite])[1][:, :, 0]
+            fallback[finite] = np.linalg.eigh(C[finite])[1][:, :, 0]
         out[bad] = fallback
     return out
 
@@ -156,36 +170,40 @@ def _smallest_eigenvectors(C: np.ndarray) -> np.ndarray:
 def _window_cov_integral(
     xyz: np.ndarray, rows: np.ndarray, cols: np.ndarray, k: int
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Valid-point count ``(M,)`` and covariance ``(M, 3, 3)`` of each window from integral images."""
+    """Valid-point count ``(M,)`` and covariance components ``(6, M)`` (order ``_TRIU``) of each
+    window, from integral images."""
     valid = np.all(np.isfinite(xyz), axis=-1)
-    p = np.moveaxis(np.where(valid[..., None], xyz, 0.0), -1, 0)
     H, W = valid.shape
     # channel-major moments 1, x, y, z, xx, xy, xz, yy, yz, zz: contiguous cumulative sums
     integral = np.zeros((10, H + 1, W + 1))
     chans = integral[:, 1:, 1:]
     chans[0] = valid
-    chans[1:4] = p
-    iu = np.triu_indices(3)
-    for m, (i, j) in enumerate(zip(*iu), start=4):
-        np.multiply(p[i], p[j], out=chans[m])
+    for c in range(3):
+        np.copyto(chans[1 + c], xyz[..., c], where=valid)
+    for m, (i, j) in enumerate(_TRIU, start=4):
+        np.multiply(chans[1 + i], chans[1 + j], out=chans[m])
     np.cumsum(chans, axis=1, out=chans)
     np.cumsum(chans, axis=2, out=chans)
     r0, r1 = np.clip(rows - k, 0, H), np.clip(rows + k + 1, 0, H)
     c0, c1 = np.clip(cols - k, 0, W), np.clip(cols + k + 1, 0, W)
-    s = (integral[:, r1, c1] - integral[:, r0, c1] - integral[:, r1, c0] + integral[:, r0, c0]).T
-    n = s[:, 0]
+    flat = integral.reshape(10, -1)
+    W1 = W + 1
+    s = (np.take(flat, r1 * W1 + c1, axis=1) - np.take(flat, r0 * W1 + c1, axis=1)
+         - np.take(flat, r1 * W1 + c0, axis=1) + np.take(flat, r0 * W1 + c0, axis=1))
+    n = s[0]
     n_safe = np.maximum(n, 1.0)
-    mean = s[:, 1:4] / n_safe[:, None]
-    second = np.zeros((len(n), 3, 3))
-    second[:, iu[0], iu[1]] = s[:, 4:] / n_safe[:, None]
-    second[:, iu[1], iu[0]] = second[:, iu[0], iu[1]]
-    return n, second - mean[:, :, None] * mean[:, None, :]
+    mean = s[1:4] / n_safe
+    S = s[4:] / n_safe
+    for m, (i, j) in enumerate(_TRIU):
+        S[m] -= mean[i] * mean[j]
+    return n, S
 
 
 def _window_cov_gathered(
     xyz: np.ndarray, rows: np.ndarray, cols: np.ndarray, k: int
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Valid-point count ``(M,)`` and covariance ``(M, 3, 3)`` of each window, gathered directly."""
+    """Valid-point count ``(M,)`` and covariance components ``(6, M)`` (order ``_TRIU``) of each
+    window, gathered directly."""
     H, W = xyz.shape[:2]
     # zero-padded planes (x, y, z, valid) so that every window is a fixed set of flat offsets
     Wp = W + 2 * k
@@ -206,11 +224,8 @@ def _window_cov_gathered(
         v -= (v.sum(axis=1) / n)[:, None]
         v *= valid
         centred.append(v)
-    cov = np.empty((len(rows), 3, 3))
-    for i in range(3):
-        for j in range(i, 3):
-            cov[:, i, j] = cov[:, j, i] = np.einsum("mk,mk->m", centred[i], centred[j]) / n
-    return count, cov
+    S = np.stack([np.einsum("mk,mk->m", centred[i], centred[j]) for i, j in _TRIU]) / n
+    return count, S
 
 
 def fibonacci_directions(n: int) -> np.ndarray:

@@ -70,6 +70,68 @@ def _solve(A: np.ndarray, g: np.ndarray, length_m: float) -> np.ndarray:
     return x_s * d
 
 
+class _NearestMapPoints:
+    """The nearest map point of each source point, re-queried only where it may have changed.
+
+    A query asks the k-d tree for the ``k`` nearest map points within ``bound_m`` of each point.
+    When the point has since moved by ``δ``, every map point outside that set is at least
+    ``d_k − δ`` away (``d_k`` the k-th distance, or ``bound_m`` if fewer were within it), so if
+    the nearest of the ``k`` candidates is closer than that, it is the nearest map point; only
+    points that fail the test are queried again. The pairs are exactly those of a fresh query
+    per iteration (ICP's later iterations move points by millimetres, so most are reused).
+    ``k`` must be at least 2 (with one candidate the test never passes).
+    """
+
+    def __init__(self, target: IcpMap, bound_m: float, workers: int, k: int = 3) -> None:
+        self.tree = target.tree
+        self.map_points = target.points
+        self.bound = float(bound_m)
+        self.workers = workers
+        self.k = k
+        self.at: np.ndarray | None = None  # (N, 3) where each point was last queried
+        self.valid = np.zeros((0, k), dtype=bool)  # (N, k) candidate found within the bound
+        self.cand = np.zeros((0, k), dtype=np.int64)  # (N, k) candidate map indices
+        self.lower = np.zeros(0)  # (N,) lower bound on the distance to any non-candidate at `at`
+
+    def _refresh(self, x: np.ndarray, which: np.ndarray) -> None:
+        d, i = self.tree.query(x[which], k=self.k, distance_upper_bound=self.bound, workers=self.workers)
+        d, i = d.reshape(-1, self.k), i.reshape(-1, self.k)  # k = 1 gives 1-D results
+        self.at[which] = x[which]
+        self.valid[which] = np.isfinite(d)
+        self.cand[which] = np.where(np.isfinite(d), i, 0)
+        self.lower[which] = np.where(np.isfinite(d[:, -1]), d[:, -1], self.bound)
+
+    def _nearest_candidate(self, x: np.ndarray, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Index and distance of the nearest candidate of points ``x`` (the rows ``rows``)."""
+        diff = self.map_points[self.cand[rows]] - x[:, None, :]  # (n, k, 3)
+        d2 = np.where(self.valid[rows], np.einsum("nkj,nkj->nk", diff, diff), np.inf)
+        best = np.argmin(d2, axis=1)
+        r = np.arange(x.shape[0])
+        return self.cand[rows, best], np.sqrt(d2[r, best])
+
+    def query(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(idx, found)`` ``(N,)`` for points ``x`` ``(N, 3)`` in the map frame (same N every call);
+        ``idx`` is meaningful where ``found``."""
+        n = x.shape[0]
+        every = np.arange(n)
+        if self.at is None:
+            self.at = np.empty((n, 3))
+            self.valid = np.empty((n, self.k), dtype=bool)
+            self.cand = np.empty((n, self.k), dtype=np.int64)
+            self.lower = np.empty(n)
+            self._refresh(x, every)
+            idx, dist = self._nearest_candidate(x, every)
+        else:
+            idx, dist = self._nearest_candidate(x, every)
+            moved = x - self.at
+            # NaN (inf - inf) where a point had no candidate: stale too
+            stale = np.flatnonzero(~(dist < self.lower - np.sqrt(np.einsum("ij,ij->i", moved, moved))))
+            if stale.size:
+                self._refresh(x, stale)  # freshly queried points are exact
+                idx[stale], dist[stale] = self._nearest_candidate(x[stale], stale)
+        return idx, dist < self.bound
+
+
 def register(
     source_points: np.ndarray,
     source_normals: np.ndarray,
@@ -103,12 +165,10 @@ def register(
     a = b = n = np.zeros((0, 3))
     x = np.zeros(6)
     it = 0
+    nearest = _NearestMapPoints(target, cfg.reject_distance_m, cfg.kdtree_workers)
     for it in range(1, cfg.max_iterations + 1):
         R, t = T[:3, :3], T[:3, 3]
-        dist, idx = target.tree.query(
-            q @ R.T + t, k=1, distance_upper_bound=cfg.reject_distance_m, workers=cfg.kdtree_workers
-        )
-        found = np.isfinite(dist)
+        idx, found = nearest.query(q @ R.T + t)
         idx = idx[found]
         n_src = nq[found] @ R.T
         n_map = target.normals[idx]

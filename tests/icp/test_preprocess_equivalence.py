@@ -148,7 +148,8 @@ def test_window_covariances_equal_the_per_window_definition(seed: int, k: int) -
     # gathered windows are centred before the products: exact to rounding of the window itself;
     # integral images subtract running sums of ~1e4 m², so they keep fewer digits (~1e-10 m²)
     for fn, atol in ((_window_cov_gathered, 1e-15), (_window_cov_integral, 1e-9)):
-        n, cov = fn(xyz, rows, cols, k)
+        n, S = fn(xyz, rows, cols, k)
+        cov = np.stack([S[[0, 1, 2]], S[[1, 3, 4]], S[[2, 4, 5]]]).transpose(2, 0, 1)  # (6, M) -> (M, 3, 3)
         np.testing.assert_array_equal(n, n_ref)
         np.testing.assert_allclose(cov[many], cov_ref[many], rtol=0, atol=atol)
 
@@ -161,10 +162,11 @@ def test_normals_equal_the_integral_image_reference(seed: int, k: int) -> None:
     min_points = max(3, (2 * k + 1) ** 2 // 2)
     n_ref, ok_ref = ref_normals_integral(xyz, rows, cols, k, min_points)
     assert 0.5 < ok_ref.mean() < 1.0
-    # many requests per pixel: integral images, the reference's arithmetic exactly
+    # many requests per pixel: integral images, the reference's moments (the closed-form
+    # eigenvector rounds differently from eigh: 1e-12-level on these windows, kept at 1e-10)
     normals, ok = organized_normals(xyz, np.tile(rows, 60), np.tile(cols, 60), k, min_points)
     np.testing.assert_array_equal(ok, np.tile(ok_ref, 60))
-    np.testing.assert_allclose(normals, np.tile(n_ref, (60, 1)), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(normals, np.tile(n_ref, (60, 1)), rtol=0, atol=1e-10)
     # few requests per pixel: gathered windows, the same plane fit without the integral images'
     # rounding: equal to the per-window definition, and to the reference within its error
     normals, ok = organized_normals(xyz, rows, cols, k, min_points)

@@ -127,3 +127,27 @@ def test_too_few_points_is_reported_not_crashed(scenes: SimpleNamespace, n_sourc
     res = register(q, np.tile([[0, 0, 1.0]], (n_source, 1)), target, T_WORLD_SENSOR, IcpConfig())
     assert res.n_kept < 6 and np.isnan(res.residual_rms_m)
     np.testing.assert_array_equal(res.T_target_source, T_WORLD_SENSOR)
+
+
+@pytest.mark.parametrize("k", [2, 3])
+def test_reused_correspondences_equal_a_fresh_query_every_step(k: int) -> None:
+    from scipy.spatial import cKDTree
+
+    from pipelines.icp.registration import _NearestMapPoints
+
+    rng = np.random.default_rng(5)
+    pts = rng.uniform(-1.0, 1.0, size=(4000, 3)) * np.array([1.0, 1.0, 0.05])  # a thick slab
+    m = IcpMap(pts, np.tile([0.0, 0.0, 1.0], (4000, 1)))
+    bound = 0.08
+    fresh = cKDTree(pts)
+    x = rng.uniform(-1.1, 1.1, size=(3000, 3)) * np.array([1.0, 1.0, 0.1])  # some beyond the bound
+    nearest = _NearestMapPoints(m, bound, 1, k=k)
+    for step in [0.0, 1e-4, 1e-3, 3e-3, 1e-2, 0.05, 1e-4, 0.2, 0.0]:  # small and large moves
+        x = x + rng.normal(scale=step, size=x.shape)
+        idx, found = nearest.query(x)
+        d, want = fresh.query(x, k=1, distance_upper_bound=bound)
+        np.testing.assert_array_equal(found, np.isfinite(d))
+        np.testing.assert_array_equal(idx[found], want[np.isfinite(d)])
+        if 0.0 < step < 1e-3:  # small moves: most points kept their candidates (no new query)
+            assert np.any(nearest.at != x, axis=1).mean() > 0.3
+    assert 0.0 < np.isfinite(d).mean() < 1.0  # both kinds of point were exercised
