@@ -266,21 +266,31 @@ def diagnostics_columns(diag: Any) -> dict[str, Any]:
 
 
 def write_plots(plot_dir: Path, result: Any, trajs: dict, formats: tuple[str, ...]) -> list[Path]:
+    """Every figure of a run, rendered on two cores (``scanloc_cli.parallel``)."""
     from formats.plots.common import plot_poses
     from formats.plots.icp_plots import plot_gains, plot_icp_diagnostics
 
+    from scanloc_cli.parallel import run_jobs
+
     plot_dir.mkdir(parents=True, exist_ok=True)
-    written = plot_poses(plot_dir, result.ground_truth, [(n.upper(), t) for n, t in trajs.items()],
-                         formats)
     firsts = [int(t.t_ns[0]) for t in trajs.values() if len(t)]
     t0 = min(firsts)
-    gains = {n: ((tr.update_t_ns - t0) * 1e-9, tr.K) for n, tr in result.tracks.items()}
-    written += plot_gains(plot_dir, gains, formats)
-    d = result.diagnostics
-    if len(d):
-        sel = (d.n_kept > 0) & (d.filter == d.filter[0])  # the first pre-alignment's scans
-        if sel.any():
-            written += plot_icp_diagnostics(
-                plot_dir, (d.t_ns[sel] - t0) * 1e-9, d.n_kept[sel], d.residual_rms_m[sel],
-                np.sqrt(np.diagonal(d.cov_body[sel], axis1=1, axis2=2)), d.degenerate[sel], formats)
-    return written
+
+    def poses_and_diagnostics() -> list[Path]:
+        written = plot_poses(plot_dir, result.ground_truth,
+                             [(n.upper(), t) for n, t in trajs.items()], formats)
+        d = result.diagnostics
+        if len(d):
+            sel = (d.n_kept > 0) & (d.filter == d.filter[0])  # the first pre-alignment's scans
+            if sel.any():
+                written += plot_icp_diagnostics(
+                    plot_dir, (d.t_ns[sel] - t0) * 1e-9, d.n_kept[sel], d.residual_rms_m[sel],
+                    np.sqrt(np.diagonal(d.cov_body[sel], axis1=1, axis2=2)), d.degenerate[sel],
+                    formats)
+        return written
+
+    def gains() -> list[Path]:
+        return plot_gains(plot_dir, {n: ((tr.update_t_ns - t0) * 1e-9, tr.K)
+                                     for n, tr in result.tracks.items()}, formats)
+
+    return run_jobs([poses_and_diagnostics, gains])

@@ -61,7 +61,12 @@ class IcpRunConfig:
             vertical) and the alignment keeping the most pairs (then the smallest residual) is the
             measurement; ``None`` turns the search off (the paper pre-aligns with the prediction
             only).
-        seed: seed of the random point sampling (results are deterministic for a seed).
+        seed: seed of the random point sampling (results are deterministic for a seed): scan
+            ``i`` samples with its own generator seeded by ``(seed, i)`` (:func:`scan_seed`), so
+            the result does not depend on where or in which order scans are prepared.
+        scan_workers: processes that prepare scans (edge mask, normals, sampling) ahead of the
+            filters, in parallel with them (``IcpRun``); 0 prepares each scan in this process.
+            The outputs are identical either way.
     """
 
     icp: IcpConfig = field(default_factory=IcpConfig)
@@ -80,8 +85,11 @@ class IcpRunConfig:
     yaw_search_sigma_deg: float | None = 10.0
     yaw_search_step_deg: float = 15.0
     seed: int = 0
+    scan_workers: int = 1
 
     def __post_init__(self) -> None:
+        if self.scan_workers not in (0, 1):
+            raise ConfigError(f"scan_workers: expected 0 or 1, got {self.scan_workers!r}")
         if self.odometry not in ODOMETRY_SOURCES:
             raise ConfigError(f"odometry: expected one of {list(ODOMETRY_SOURCES)}, got {self.odometry!r}")
         if self.aggregate_map not in ("auto", "always", "never"):
@@ -103,6 +111,18 @@ class IcpRunConfig:
         """Initial body-frame covariance (rotation, position)."""
         s = [self.initial_sigma_rot_rad, self.initial_sigma_rot_rad, self.initial_sigma_yaw_rad]
         return np.diag(np.square(s + [self.initial_sigma_pos_m] * 3))
+
+
+def scan_seed(seed: int, index: int, purpose: str = "sample") -> tuple[int, int, int]:
+    """Seed words of scan ``index``'s generator: ``sample`` for its ICP points, ``map`` for the
+    surface points it adds to a map."""
+    return (int(seed), int(index), 0 if purpose == "sample" else 1)
+
+
+def prepare_scan(xyz: np.ndarray, cfg: IcpConfig, seed_words: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray]:
+    """The ICP source points and normals of one organized scan (:func:`select_scan_points` with
+    the scan's own generator); a pure function, so it can run in another process."""
+    return select_scan_points(xyz, cfg, np.random.default_rng(seed_words))
 
 
 def pose_from_xyz_rpy(v: Sequence[float]) -> np.ndarray:
@@ -280,7 +300,6 @@ class IcpLocalizer:
         self.T_body_sensor = np.asarray(T_body_sensor, dtype=np.float64)
         self.map = prior_map
         self.aggregate = cfg.aggregate_map == "always" or (cfg.aggregate_map == "auto" and prior_map is None)
-        self.rng = np.random.default_rng(cfg.seed)
         self.have_odometry = have_odometry
         T0 = np.array(T_world_body0, dtype=np.float64)
         err = pose_from_xyz_rpy((*cfg.initial_position_error_m, 0.0, 0.0,
@@ -366,18 +385,25 @@ class IcpLocalizer:
             self._gyro = np.asarray(omega, dtype=np.float64)
 
     # --- scans ----------------------------------------------------------------------------
-    def on_scan(self, t_ns: int, xyz: np.ndarray) -> None:
-        """An organized depth cloud ``(H, W, 3)`` in the sensor frame (NaN where no depth)."""
+    def on_scan(self, t_ns: int, xyz: np.ndarray,
+                prepared: tuple[np.ndarray, np.ndarray] | None = None) -> None:
+        """An organized depth cloud ``(H, W, 3)`` in the sensor frame (NaN where no depth).
+
+        ``prepared``: its :func:`prepare_scan` with :func:`scan_seed` of this scan's index (the
+        number of scans before it), if the caller computed it already.
+        """
         self._advance(t_ns)
+        index = self.counts["scans"]
         self.counts["scans"] += 1
-        icp_cfg = self.cfg.icp
         if self.map is None:
-            self._build_map(xyz)
+            self._build_map(xyz, index)
             for name, f in self.filters.items():
                 self._record(name, t_ns)
             self.diagnostics.append(self._map_diag(t_ns, xyz))
             return
-        points, normals = select_scan_points(xyz, icp_cfg, self.rng)
+        if prepared is None:
+            prepared = prepare_scan(xyz, self.cfg.icp, scan_seed(self.cfg.seed, index))
+        points, normals = prepared
         names = list(self.filters)
         shared: ScanMeasurement | None = None
         used_any = False
@@ -400,7 +426,7 @@ class IcpLocalizer:
         if used_any:
             self.counts["scans_used"] += 1
             if self.aggregate:
-                self._maybe_aggregate(xyz, points)
+                self._maybe_aggregate(xyz, points, index)
         else:
             self.counts["scans_too_few_pairs"] += 1
 
@@ -456,20 +482,21 @@ class IcpLocalizer:
     def _primary_T_world_sensor(self) -> np.ndarray:
         return next(iter(self.filters.values())).T @ self.T_body_sensor
 
-    def _surface_world(self, xyz: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        pts, nrm = surface_points(xyz, self.cfg.icp, self.rng)
+    def _surface_world(self, xyz: np.ndarray, index: int) -> tuple[np.ndarray, np.ndarray]:
+        rng = np.random.default_rng(scan_seed(self.cfg.seed, index, "map"))
+        pts, nrm = surface_points(xyz, self.cfg.icp, rng)
         T = self._primary_T_world_sensor()
         return pts @ T[:3, :3].T + T[:3, 3], nrm @ T[:3, :3].T
 
-    def _build_map(self, xyz: np.ndarray) -> None:
-        pts, nrm = self._surface_world(xyz)
+    def _build_map(self, xyz: np.ndarray, index: int) -> None:
+        pts, nrm = self._surface_world(xyz, index)
         if pts.shape[0] < self.cfg.icp.min_pairs:
             raise PipelineError(
                 f"icp: the first scan has only {pts.shape[0]} usable points; cannot build a map from it")
         self.map = IcpMap.from_points(pts, nrm, self.cfg.icp.map_voxel_m)
         self.counts["map_versions"] += 1
 
-    def _maybe_aggregate(self, xyz: np.ndarray, sampled_sensor: np.ndarray) -> None:
+    def _maybe_aggregate(self, xyz: np.ndarray, sampled_sensor: np.ndarray, index: int) -> None:
         assert self.map is not None
         c = self.cfg.icp
         T = self._primary_T_world_sensor()
@@ -479,7 +506,7 @@ class IcpLocalizer:
         novel = self.map.novel_mask(sampled_world, c.novelty_distance_m, c.kdtree_workers)
         if novel.mean() <= c.novelty_fraction:
             return  # cheap test on the sampled points first; the full scan only when it passes
-        pts, nrm = self._surface_world(xyz)
+        pts, nrm = self._surface_world(xyz, index)
         new = self.map.aggregated(pts, nrm, novelty_distance_m=c.novelty_distance_m,
                                   novelty_fraction=c.novelty_fraction, voxel_m=c.map_voxel_m,
                                   workers=c.kdtree_workers)

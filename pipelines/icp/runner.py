@@ -3,6 +3,11 @@
 The caller opens the log (``formats.logreader``) and hands over the messages of the roles below
 in time order; this module turns each into the localizer's inputs and gathers the result.
 
+With ``scan_workers = 1`` each scan's preparation (edge mask, normals, sampling: a pure function
+of the scan) runs in a worker process while this one matches the previous scan and runs the
+filters. The localizer's inputs after a scan wait, in order, until that scan is matched, so the
+filters see exactly the sequence of a one-process run, and the outputs are identical.
+
 ====================== ===================================================================
 role                   use
 ====================== ===================================================================
@@ -20,7 +25,10 @@ role                   use
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Mapping
+import signal
+from collections import deque
+from collections.abc import Callable, Iterable, Mapping
+from concurrent.futures import Future, ProcessPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -32,7 +40,7 @@ from formats.errors import PipelineError
 from pipelines import lie
 from pipelines.icp.localizer import (
     FILTERS, Columns, DiagnosticsTable, FilterTrack, IcpLocalizer, IcpRunConfig, Rows, RowsFactory,
-    pose_from_xyz_rpy,
+    pose_from_xyz_rpy, prepare_scan, scan_seed,
 )
 from pipelines.icp.map import IcpMap
 
@@ -124,6 +132,9 @@ class IcpRun:
         body_frame: the robot body frame of the extrinsic lookup.
         rows: where per-scan results are kept (default in memory; ``scanloc run`` spools them to
             disk so memory stays flat in log length).
+
+    Call :meth:`close` (or use it as a context manager) when not calling :meth:`result`, to stop
+    the scan worker.
     """
 
     def __init__(self, cfg: IcpRunConfig, *, roles: Mapping[str, str], prior_map: IcpMap | None,
@@ -146,6 +157,12 @@ class IcpRun:
         self.gt = Columns({"t_ns": ((), np.int64), "xyz": ((3,), np.float64),
                            "quat_xyzw": ((4,), np.float64)}, self.rows)
         self.notes: list[str] = []
+        # localizer inputs not yet applied, in order: scans wait for their preparation
+        self._queue: deque[tuple[Future | None, Callable[..., None]]] = deque()
+        self._scans_queued = 0
+        self._n_scans = 0
+        self._t_accepted: int | None = None
+        self._pool: ProcessPoolExecutor | None = None
         if self.odometry_source == "none":
             self.notes.append("no odometry: constant-velocity prediction "
                               f"(sigma_omega {cfg.icp.cv_sigma_omega_radps} rad/s, "
@@ -183,12 +200,68 @@ class IcpRun:
             return self._wheels(t_ns, record)
         if role == self.odometry_source == "odom":
             loc = self._loc(t_ns)
-            loc.on_odometry(t_ns, record.angular, record.linear)
+            self._apply(t_ns, lambda: loc.on_odometry(t_ns, record.angular, record.linear))
             return True
         if role == "imu":
-            self._loc(t_ns).on_gyro(t_ns, record.angular_velocity)
+            loc = self._loc(t_ns)
+            self._apply(t_ns, lambda: loc.on_gyro(t_ns, record.angular_velocity))
             return True
         return False
+
+    # --- ordering -----------------------------------------------------------------------------
+    def _apply(self, t_ns: int, fn: Callable[..., None], prepared: Future | None = None) -> None:
+        """Apply a localizer input now, or after the scans queued before it."""
+        self._t_accepted = t_ns
+        if prepared is None and not self._queue:
+            fn()
+            return
+        self._queue.append((prepared, fn))
+        if prepared is not None:
+            self._scans_queued += 1
+            self._drain(keep_scans=1)  # one scan prepares while the one before it is matched
+
+    def _drain(self, keep_scans: int = 0) -> None:
+        try:
+            while self._queue and self._scans_queued > keep_scans:
+                prepared, fn = self._queue.popleft()
+                if prepared is None:
+                    fn()
+                    continue
+                self._scans_queued -= 1
+                fn(prepared.result())
+        except BaseException:
+            # as in a one-process run, nothing after the failing input reaches the localizer
+            self._queue.clear()
+            self._scans_queued = 0
+            raise
+
+    def _prepare(self, xyz: np.ndarray, index: int) -> Future:
+        seed = scan_seed(self.cfg.seed, index)
+        if self.cfg.scan_workers == 0:
+            done: Future = Future()
+            done.set_result(prepare_scan(xyz, self.cfg.icp, seed))
+            return done
+        if self._pool is None:
+            import multiprocessing
+
+            # forked where available (no re-import); the worker leaves Ctrl-C to this process
+            method = "fork" if "fork" in multiprocessing.get_all_start_methods() else None
+            self._pool = ProcessPoolExecutor(1, mp_context=multiprocessing.get_context(method),
+                                             initializer=signal.signal,
+                                             initargs=(signal.SIGINT, signal.SIG_IGN))
+        return self._pool.submit(prepare_scan, xyz, self.cfg.icp, seed)
+
+    def close(self) -> None:
+        """Stop the scan worker (queued inputs not yet applied are dropped)."""
+        if self._pool is not None:
+            self._pool.shutdown(wait=True, cancel_futures=True)
+            self._pool = None
+
+    def __enter__(self) -> IcpRun:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
 
     def _loc(self, t_ns: int, frame_id: str | None = None) -> IcpLocalizer:
         if self.localizer is None:
@@ -215,9 +288,13 @@ class IcpRun:
             raise PipelineError("icp: unorganized point clouds are not supported; "
                                 "the depth camera must publish organized clouds or depth images")
         loc = self._loc(t_ns, cloud.header.frame_id)
-        if t_ns < loc.t_ns:
+        if self._t_accepted is not None and t_ns < self._t_accepted:
             return
-        loc.on_scan(t_ns, cloud.xyz)
+        xyz = cloud.xyz
+        index = self._n_scans
+        self._n_scans += 1
+        self._apply(t_ns, lambda prepared: loc.on_scan(t_ns, xyz, prepared),
+                    prepared=self._prepare(xyz, index))
 
     def _wheels(self, t_ns: int, js: r.JointState) -> bool:
         if self.wheel_idx is None:
@@ -231,13 +308,19 @@ class IcpRun:
         if js.position.shape[0] <= max(i, j):
             return False
         loc = self._loc(t_ns)
-        if t_ns < loc.t_ns:
+        if self._t_accepted is not None and t_ns < self._t_accepted:
             return False
-        loc.on_wheel_counts(t_ns, float(js.position[i]), float(js.position[j]))
+        left, right = float(js.position[i]), float(js.position[j])
+        self._apply(t_ns, lambda: loc.on_wheel_counts(t_ns, left, right))
         return True
 
     # --- result -------------------------------------------------------------------------------
     def result(self) -> IcpRunResult:
+        """Apply every queued input, stop the scan worker and gather the outputs."""
+        try:
+            self._drain()
+        finally:
+            self.close()
         if self.localizer is None:
             raise PipelineError("icp: the log held no depth scans or odometry to localize with")
         gt = None

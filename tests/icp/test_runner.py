@@ -157,14 +157,15 @@ ROLE_OF = {"/camera/depth/image_raw": "depth_image", "/camera/depth/camera_info"
            "/tf_static": "tf_static"}
 
 
-def _drive(messages: list[tuple[str, int, object]], prior_map: IcpMap, filters=("iekf",)) -> IcpRun:
+def _drive(messages: list[tuple[str, int, object]], prior_map: IcpMap | None, filters=("iekf",),
+           cfg: IcpRunConfig | None = None) -> IcpRun:
     roles = {role: topic for topic, role in ROLE_OF.items()}
     tf = StaticTransforms()
     for topic, _, rec in messages:
         if topic == "/tf_static":
             tf.add(rec)
     first_gt = next((t, rec) for topic, t, rec in messages if topic == "/mocap/pose")
-    run = IcpRun(IcpRunConfig(), roles=roles, prior_map=prior_map, filters=filters,
+    run = IcpRun(cfg or IcpRunConfig(), roles=roles, prior_map=prior_map, filters=filters,
                  initial=(first_gt[0], pose_matrix(first_gt[1])), static_tf=tf)
     for topic, t_ns, rec in messages:
         if topic != "/tf_static" and ROLE_OF[topic] != "odom":
@@ -187,6 +188,28 @@ def test_depth_image_before_or_after_its_camera_info_gives_the_same_track(line_s
     np.testing.assert_array_equal(ta.cov, tb.cov)
     assert a.ground_truth is not None
     assert len(a.ground_truth) == sum(topic == "/mocap/pose" for topic, _, _ in messages)
+
+
+@pytest.mark.parametrize("prior", [True, False])
+def test_scans_prepared_in_a_worker_process_give_identical_outputs(line_sim, prior: bool) -> None:
+    messages, prior_map = line_sim
+    runs = {}
+    for workers in (0, 1):
+        run = _drive(messages, prior_map if prior else None, filters=("iekf", "mekf"),
+                     cfg=IcpRunConfig(scan_workers=workers))
+        if workers:
+            assert run._pool is not None  # the worker really ran
+        runs[workers] = run.result()
+        assert run._pool is None  # result() stops it
+    a, b = runs[0], runs[1]
+    assert a.counts == b.counts and a.counts["scans_used"] > 0
+    for name in ("iekf", "mekf"):
+        ta, tb = a.trajectory(name), b.trajectory(name)
+        np.testing.assert_array_equal(ta.xyz, tb.xyz)
+        np.testing.assert_array_equal(ta.cov, tb.cov)
+        np.testing.assert_array_equal(a.tracks[name].K, b.tracks[name].K)
+    np.testing.assert_array_equal(a.diagnostics.n_kept, b.diagnostics.n_kept)
+    np.testing.assert_array_equal(a.diagnostics.cov_body, b.diagnostics.cov_body)
 
 
 def test_odom_is_not_used_when_encoders_are_the_source(line_sim) -> None:
