@@ -6,7 +6,12 @@ Per estimate ``<name>`` (e.g. ``iekf``):
   pose, log time = publish time = header stamp = the pose's ``t_ns``;
 - ``/scanloc/<name>/path``: ``nav_msgs/msg/Path``, the whole trajectory once, at the
   last pose's stamp (after that pose); with ``path_period_s`` also the path so far
-  every ``path_period_s`` seconds of stamp time (a growing path for playback).
+  every ``path_period_s`` seconds of stamp time (a growing path for playback). A path
+  of more than ``path_max_poses`` (10 000) poses is thinned evenly to that many, first
+  and last pose kept: it is for display; every pose is on the pose topic.
+
+The file is written as a stream (poses in chunks, no list of every message), so
+memory does not grow with the length of the trajectories.
 
 Messages of all estimates are written in log-time order (ties: pose before path,
 then estimate name order). The covariance is converted to the ROS convention:
@@ -17,9 +22,10 @@ trajectory without covariances gets all-zero covariances (ROS: unknown).
 
 from __future__ import annotations
 
+import heapq
 import os
 import re
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -80,23 +86,30 @@ def ros_covariances(traj: Trajectory) -> np.ndarray:
     return out
 
 
+PATH_MAX_POSES = 10_000
+_CHUNK = 4096
+
+
 def write_result_mcap(path: str | os.PathLike[str], trajectories: Mapping[str, Trajectory], *,
-                      frame_id: str | None = "map", path_period_s: float | None = None) -> None:
+                      frame_id: str | None = "map", path_period_s: float | None = None,
+                      path_max_poses: int = PATH_MAX_POSES) -> None:
     """Write the estimated trajectories as an MCAP file (CDR, ROS 2 schemas), atomically.
 
     Args:
         path: Destination ``.mcap`` file.
         trajectories: Estimate name (a ROS name: letter, then letters, digits, ``_``)
-            to trajectory; the name becomes part of the topics (see module doc).
+            to trajectory (stamps non-decreasing); the name becomes part of the topics
+            (see module doc).
         frame_id: ``header.frame_id`` of every message; ``None`` uses each
             trajectory's own ``frame_id``.
         path_period_s: If given (> 0), also write the path so far at the first pose
-            at or after each multiple of this period from the first stamp. The file
-            grows with the square of the length: ~1 s suits runs of minutes.
+            at or after each multiple of this period from the first stamp.
+        path_max_poses: Longer paths are thinned evenly to this many poses (>= 2).
 
     Raises:
-        UsageError: An estimate name is not a valid ROS name component.
-        DataError: A trajectory's covariances cannot be converted (see :func:`ros_covariances`).
+        UsageError: An estimate name is not a valid ROS name component, or a bad period.
+        DataError: A trajectory's stamps go backwards or its covariances cannot be
+            converted (see :func:`ros_covariances`).
     """
     for name in trajectories:
         if not _NAME.fullmatch(name):
@@ -104,34 +117,47 @@ def write_result_mcap(path: str | os.PathLike[str], trajectories: Mapping[str, T
                              "(a letter, then letters, digits or '_')")
     if path_period_s is not None and not path_period_s > 0:
         raise UsageError(f"{path}: path period must be > 0 s, got {path_period_s}")
+    if path_max_poses < 2:
+        raise UsageError(f"{path}: path_max_poses must be >= 2, got {path_max_poses}")
     names = list(trajectories)
     for name in names:
         _check_values(path, name, trajectories[name])
-    covs = {name: ros_covariances(traj) for name, traj in trajectories.items()}
     frames = {name: traj.frame_id if frame_id is None else frame_id
               for name, traj in trajectories.items()}
-    # (t_ns, 0 = pose / 1 = path, estimate index, pose index), written in log-time order
-    events: list[tuple[int, int, int, int]] = []
+    # (t_ns, 0 = pose / 1 = path, estimate index, pose index, message): each estimate's
+    # stream is in that order already, so a merge writes everything in log-time order
+    streams = []
     for k, name in enumerate(names):
-        t_ns = np.asarray(trajectories[name].t_ns, dtype=np.int64)
-        events.extend((t, 0, k, i) for i, t in enumerate(t_ns.tolist()))
-        events.extend((int(t_ns[i]), 1, k, i) for i in _path_indices(t_ns, path_period_s))
-    events.sort()
-    path_poses = {name: _path_poses(traj, frames[name]) for name, traj in trajectories.items()}
+        traj = trajectories[name]
+        streams.append(_pose_events(k, traj, frames[name]))
+        streams.append(_path_events(k, traj, frames[name], path_period_s, path_max_poses))
     with LogWriter(path, fmt="mcap") as w:
-        for t, kind, k, i in events:
-            name = names[k]
-            traj = trajectories[name]
-            header = Header(stamp_ns=t, frame_id=frames[name])
-            if kind == 0:
-                w.write(pose_topic(name), PoseWithCovariance(
-                    header=header,
-                    position=np.asarray(traj.xyz[i], dtype=np.float64),
-                    quat_xyzw=np.asarray(traj.quat_xyzw[i], dtype=np.float64),
-                    cov=covs[name][i]), t_ns=t)
-            else:
-                w.write(path_topic(name), Path(header=header, poses=path_poses[name][:i + 1]),
-                        t_ns=t)
+        for t, kind, k, _, msg in heapq.merge(*streams, key=lambda e: e[:4]):
+            w.write((pose_topic if kind == 0 else path_topic)(names[k]), msg, t_ns=t)
+
+
+def _pose_events(k: int, traj: Trajectory, frame: str) -> Iterator[tuple]:
+    for a in range(0, len(traj), _CHUNK):
+        sl = slice(a, a + _CHUNK)
+        chunk = Trajectory(np.asarray(traj.t_ns[sl]), np.asarray(traj.xyz[sl], dtype=np.float64),
+                           np.asarray(traj.quat_xyzw[sl], dtype=np.float64), traj.frame_id,
+                           None if traj.cov is None else np.asarray(traj.cov[sl]),
+                           traj.cov_order, traj.cov_frame)
+        covs = ros_covariances(chunk)
+        for j, t in enumerate(chunk.t_ns.tolist()):
+            yield (t, 0, k, a + j, PoseWithCovariance(
+                header=Header(stamp_ns=t, frame_id=frame), position=chunk.xyz[j],
+                quat_xyzw=chunk.quat_xyzw[j], cov=covs[j]))
+
+
+def _path_events(k: int, traj: Trajectory, frame: str, period_s: float | None,
+                 max_poses: int) -> Iterator[tuple]:
+    t_ns = np.asarray(traj.t_ns, dtype=np.int64)
+    for i in _path_indices(t_ns, period_s):
+        keep = np.unique(np.linspace(0, i, min(i + 1, max_poses)).round().astype(np.int64))
+        t = int(t_ns[i])
+        yield (t, 1, k, i, Path(header=Header(stamp_ns=t, frame_id=frame),
+                                poses=_path_poses(traj, frame, keep)))
 
 
 def _check_values(path: object, name: str, traj: Trajectory) -> None:
@@ -140,6 +166,9 @@ def _check_values(path: object, name: str, traj: Trajectory) -> None:
     if np.asarray(traj.xyz).shape != (n, 3) or np.asarray(traj.quat_xyzw).shape != (n, 4):
         raise DataError(f"{path}: estimate {name}: expected xyz (N, 3) and quat_xyzw (N, 4) "
                         f"for N = {n} stamps")
+    if n > 1 and np.any(np.diff(t_ns) < 0):
+        i = int(np.flatnonzero(np.diff(t_ns) < 0)[0]) + 1
+        raise DataError(f"{path}: estimate {name}: stamps go backwards at pose {i}")
     if n and int(t_ns.min()) < 0:
         raise DataError(f"{path}: estimate {name}: MCAP log times must be >= 0 ns, "
                         f"got {int(t_ns.min())}")
@@ -162,8 +191,9 @@ def _path_indices(t_ns: np.ndarray, period_s: float | None) -> list[int]:
     return sorted({*firsts.tolist(), n - 1})
 
 
-def _path_poses(traj: Trajectory, frame: str) -> tuple[Pose, ...]:
+def _path_poses(traj: Trajectory, frame: str, keep: np.ndarray) -> tuple[Pose, ...]:
     return tuple(
         Pose(header=Header(stamp_ns=int(t), frame_id=frame), position=p, quat_xyzw=q)
-        for t, p, q in zip(np.asarray(traj.t_ns).tolist(), np.asarray(traj.xyz, dtype=np.float64),
-                           np.asarray(traj.quat_xyzw, dtype=np.float64)))
+        for t, p, q in zip(np.asarray(traj.t_ns)[keep].tolist(),
+                           np.asarray(traj.xyz, dtype=np.float64)[keep],
+                           np.asarray(traj.quat_xyzw, dtype=np.float64)[keep]))

@@ -249,8 +249,8 @@ class DiagnosticsTable(Columns):
 
 
 TRACK_COLUMNS: dict[str, tuple[tuple[int, ...], type]] = {
-    "t_ns": ((), np.int64), "T": ((4, 4), np.float64), "P_body": ((6, 6), np.float64),
-    "update_t_ns": ((), np.int64), "K": ((6, 6), np.float64), "innovation": ((6,), np.float64),
+    "t_ns": ((), np.int64), "T": ((4, 4), np.float64), "quat_xyzw": ((4,), np.float64),
+    "P_body": ((6, 6), np.float64), "update_t_ns": ((), np.int64), "K": ((6, 6), np.float64), "innovation": ((6,), np.float64),
     "correction": ((6,), np.float64), "P": ((6, 6), np.float64),
 }
 
@@ -258,7 +258,8 @@ TRACK_COLUMNS: dict[str, tuple[tuple[int, ...], type]] = {
 class FilterTrack(Columns):
     """What one filter produced: posterior poses at scan times and each update's gain.
 
-    Arrays (``n`` poses, ``m`` updates): ``t_ns`` (n,), ``T`` (n, 4, 4), ``P_body`` (n, 6, 6);
+    Arrays (``n`` poses, ``m`` updates): ``t_ns`` (n,), ``T`` (n, 4, 4), ``quat_xyzw`` (n, 4)
+    (of ``T``'s rotation, kept so a trajectory is a view of the store), ``P_body`` (n, 6, 6);
     ``update_t_ns`` (m,), ``K`` (m, 6, 6), ``innovation`` (m, 6), ``correction`` (m, 6),
     ``P`` (m, 6, 6) in the filter's own convention.
     """
@@ -268,7 +269,8 @@ class FilterTrack(Columns):
         self.name = name
 
     def record(self, t_ns: int, T: np.ndarray, P_body: np.ndarray) -> None:
-        self.append_row({"t_ns": t_ns, "T": T, "P_body": P_body})
+        self.append_row({"t_ns": t_ns, "T": T, "quat_xyzw": lie.matrix_to_quat(T[:3, :3]),
+                         "P_body": P_body})
 
     def record_update(self, t_ns: int, rec: UpdateRecord) -> None:
         self.append_row({"update_t_ns": t_ns, "K": rec.K, "innovation": rec.innovation,

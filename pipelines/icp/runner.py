@@ -109,10 +109,8 @@ class IcpRunResult:
     def trajectory(self, name: str) -> r.Trajectory:
         """The filter's posterior poses with body-frame covariances (rotation, position)."""
         tr = self.tracks[name]
-        T = tr.T
-        quats = np.array([lie.matrix_to_quat(R) for R in T[:, :3, :3]]).reshape(-1, 4)
         return r.Trajectory(
-            t_ns=tr.t_ns, xyz=T[:, :3, 3], quat_xyzw=quats,  # views: the store may be on disk
+            t_ns=tr.t_ns, xyz=tr.T[:, :3, 3], quat_xyzw=tr.quat_xyzw,  # views: the store may be on disk
             frame_id=self.world_frame, cov=tr.P_body,
             cov_order=("roll", "pitch", "yaw", "x", "y", "z"), cov_frame="body",
             meta={"filter": name, "odometry": self.odometry_source})

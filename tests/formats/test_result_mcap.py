@@ -163,3 +163,28 @@ def test_growing_path(tmp_path: Path) -> None:
     assert paths[3][1].poses[-1].pose.position.x == traj.xyz[12, 0]
     with pytest.raises(UsageError, match="path period must be > 0"):
         write_result_mcap(tmp_path / "x.mcap", {"odom": traj}, path_period_s=0.0)
+
+
+def test_a_long_path_is_thinned_evenly_and_every_pose_is_kept(tmp_path: Path) -> None:
+    n = 999 * 25 + 1  # 1000 kept poses exactly 25 apart
+    traj = Trajectory(t_ns=np.arange(n, dtype=np.int64) * 10_000_000,
+                      xyz=np.arange(3 * n, dtype=np.float64).reshape(n, 3),
+                      quat_xyzw=np.tile([0.0, 0.0, 0.0, 1.0], (n, 1)))
+    write_result_mcap(tmp_path / "r.mcap", {"odom": traj}, path_max_poses=1000)
+    msgs = list(messages_mcap(tmp_path / "r.mcap"))
+    poses = [m for topic, _, m in msgs if topic == "/scanloc/odom/pose"]
+    (path,) = [m for topic, _, m in msgs if topic == "/scanloc/odom/path"]
+    assert len(poses) == n
+    xs = np.array([p.pose.position.x for p in path.poses])
+    assert len(xs) == 1000 and xs[0] == 0.0 and xs[-1] == traj.xyz[-1, 0]
+    steps = np.diff(xs / 3)  # pose indices: evenly spaced (25 per step)
+    assert steps.min() == steps.max() == 25
+    assert msgs[-1][0] == "/scanloc/odom/path"  # still after the last pose
+
+
+def test_stamps_going_backwards_are_refused(tmp_path: Path) -> None:
+    t = np.array([0, 2, 1], dtype=np.int64)
+    traj = Trajectory(t_ns=t, xyz=np.zeros((3, 3)), quat_xyzw=np.tile([0.0, 0.0, 0.0, 1.0], (3, 1)))
+    with pytest.raises(DataError, match="stamps go backwards at pose 2"):
+        write_result_mcap(tmp_path / "r.mcap", {"a": traj})
+    assert not (tmp_path / "r.mcap").exists()
