@@ -10,9 +10,11 @@ Markdown report; ``--json`` also writes every number. Experiments:
 3. ``kinect-corridor``: ICP covariance along vs across the corridor, degeneracy flags, errors;
 4. robustness: final error against initial yaw error (0, 15, 45, 90, 135°) on ``kinect-circle``,
    each filter pre-aligning ICP with its own prediction, with and without the yaw search;
-5. the convergence stop: the default configuration against the same with 25 fixed iterations.
+5. the convergence stop: the default configuration against the same with 25 fixed iterations;
+6. consistency over ICP sampling seeds 0-7 (IEKF, prior map, ``kinect-line`` and
+   ``kinect-circle``): one run's ANEES against the mean over seeds (docs/icp.md, "Consistency").
 
-Usage: ``python scripts/icp_experiments.py [--out DIR] [--json FILE] [--only 1,2,3,4]``
+Usage: ``python scripts/icp_experiments.py [--out DIR] [--json FILE] [--only 1,2,3,4,5,6]``
 """
 
 from __future__ import annotations
@@ -140,11 +142,30 @@ def convergence_stop(tmp: Path, report: list[str], numbers: dict) -> None:
     report.append("")
 
 
+SEEDS = range(8)
+
+
+def seed_spread(tmp: Path, report: list[str], numbers: dict) -> None:
+    report += ["### Consistency over ICP sampling seeds (IEKF, prior map, `--set seed=K`)", "",
+               "| log | ANEES, seed 0 | mean over seeds 0-7 | min | max | seeds inside | 95 % interval |",
+               "|---|---|---|---|---|---|---|"]
+    numbers["seeds"] = {}
+    for scen in ("line", "circle"):
+        runs = [run_and_eval(LOGS[scen], tmp / f"seed_{scen}_{k}", "--filter", "iekf",
+                             "--set", f"seed={k}")["iekf"] for k in SEEDS]
+        a = np.array([m["anees"] for m in runs])
+        lo, hi = runs[0]["anees_lo"], runs[0]["anees_hi"]
+        numbers["seeds"][scen] = {"anees": a.tolist(), "mean": float(a.mean()), "lo": lo, "hi": hi}
+        report.append(f"| kinect-{scen} | {a[0]:.2f} | {a.mean():.2f} | {a.min():.2f} | {a.max():.2f} "
+                      f"| {int(((a >= lo) & (a <= hi)).sum())} of {len(a)} | [{lo:.2f}, {hi:.2f}] |")
+    report.append("")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", type=Path, help="keep the run folders here (default: a temporary folder)")
     ap.add_argument("--json", type=Path, help="write every number to this JSON file")
-    ap.add_argument("--only", default="1,2,3,4,5", help="experiments to run, e.g. 1,3")
+    ap.add_argument("--only", default="1,2,3,4,5,6", help="experiments to run, e.g. 1,3")
     args = ap.parse_args()
     only = {int(x) for x in args.only.split(",")}
     report: list[str] = []
@@ -160,6 +181,8 @@ def main() -> None:
             robustness(tmp, report, numbers)
         if 5 in only:
             convergence_stop(tmp, report, numbers)
+        if 6 in only:
+            seed_spread(tmp, report, numbers)
     print("\n".join(report))
     if args.json:
         args.json.write_text(json.dumps(numbers, indent=2, sort_keys=True) + "\n")

@@ -40,9 +40,9 @@ class IcpConfig:
             (``σ² A⁻¹``, default: calibrated on the simulated Kinect, whose depth errors are
             independent per pixel — see ``docs/icp.md``, "Consistency").
         delta_m: δ of eq. 14, the correlated depth-resolution error (paper: about 1 cm).
-        sigma_m: σ of the Hessian method, the independent point noise (default 12.8 mm: with
-            ``weak_rel_eig`` 0.1 it puts the filters' ANEES inside its 95 % interval on both
-            ``kinect-line`` and ``kinect-circle``).
+        sigma_m: σ of the Hessian method, the independent point noise (default 10.8 mm: with
+            ``weak_rel_eig`` 0.2 it centres the filters' ANEES, averaged over sampling seeds, in
+            its 95 % interval on both ``kinect-line`` and ``kinect-circle``; docs/icp.md).
         degeneracy_rel_eig: an eigen-direction of A (after scaling rotations by the cloud's RMS
             radius) whose eigenvalue is below this fraction of the largest is unobservable.
         weak_rel_eig: soft weighting of weakly constrained directions of A (same scaling): the
@@ -89,9 +89,9 @@ class IcpConfig:
     kdtree_workers: int = 1
     covariance_method: str = "hessian"
     delta_m: float = 0.01
-    sigma_m: float = 0.0128
+    sigma_m: float = 0.0108
     degeneracy_rel_eig: float = 1e-4
-    weak_rel_eig: float | None = 0.1
+    weak_rel_eig: float | None = 0.2
     unobservable_variance: float = 1e4
     map_voxel_m: float = 0.02
     novelty_distance_m: float = 0.05
