@@ -66,6 +66,9 @@ STAGES: dict[str, tuple[str, tuple[str, ...], str]] = {
     "depth_to_cloud": ("formats/decode.py", ("depth_to_cloud",), "sum"),
     "load_map": ("scanloc_cli/run.py", ("_load_map",), "sum"),
     "preprocess": ("pipelines/icp/preprocess.py", ("select_scan_points",), "sum"),
+    # with the scan worker (default) preprocessing runs in the worker; the main process only
+    # waits for a scan that is not ready yet
+    "scan_wait": ("concurrent/futures/_base.py", ("result",), "sum"),
     "icp": ("pipelines/icp/registration.py", ("match_scan",), "sum"),
     "map_update": ("pipelines/icp/localizer.py", ("_maybe_aggregate", "_build_map"), "sum"),
     "filters": ("pipelines/icp/filters.py", ("predict", "update"), "sum"),
@@ -255,10 +258,22 @@ def stage_seconds(stats: Any) -> dict[str, float]:
 
 
 def _cpu_s() -> float:
+    """CPU seconds of this process and of its finished children (the scan worker)."""
     import resource
 
-    use = resource.getrusage(resource.RUSAGE_SELF)
-    return use.ru_utime + use.ru_stime
+    cpu = 0.0
+    for who in (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN):
+        use = resource.getrusage(who)
+        cpu += use.ru_utime + use.ru_stime
+    return cpu
+
+
+def _worker_peak_rss_mib() -> float:
+    """Peak RSS of the largest finished child (the scan worker, a fork sharing the run's pages)."""
+    import resource
+
+    kib = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
+    return kib / 1024 if sys.platform.startswith("linux") else kib / 2**20
 
 
 def child(mode: str, log_path: Path, out_dir: Path, preset: str, plots: bool) -> dict[str, Any]:
@@ -288,7 +303,8 @@ def child(mode: str, log_path: Path, out_dir: Path, preset: str, plots: bool) ->
     if prof is not None:
         result["stages_s"] = stage_seconds(pstats.Stats(prof))
     manifest = json.loads((out_dir / "manifest.json").read_text(encoding="utf-8"))
-    result.update(max_rss_mib=_peak_rss_mib(), rss_end_mib=_proc_status_mib("VmRSS"), cpu_s=_cpu_s(), scans=manifest["counts"]["scans"],
+    result.update(max_rss_mib=_peak_rss_mib(), rss_end_mib=_proc_status_mib("VmRSS"), cpu_s=_cpu_s(),
+                  worker_max_rss_mib=_worker_peak_rss_mib(), scans=manifest["counts"]["scans"],
                   map_points=manifest["map"].get("points_used"))
     return result
 
@@ -322,6 +338,7 @@ def run_benchmark(logs: list[tuple[str, float, Path]], work: Path, plots: bool) 
                 "real_time_factor_cpu": duration / timed["cpu_s"], "load_average_1min": os.getloadavg()[0],
                 "real_time_factor_without_plots_est": duration / (wall - fractions["plots"] * timed["in_process_s"]),
                 "ms_per_scan": wall / timed["scans"] * 1e3, "max_rss_mib": timed["max_rss_mib"],
+                "worker_max_rss_mib": timed["worker_max_rss_mib"],
                 "profiled_s": prof, "fractions": fractions})
     return rows
 

@@ -135,7 +135,7 @@ def run(log_path: Path, pipeline: str, filter_name: str, map_path: Path | None,
     prior_map, map_note = _load_map(map_path, map_from_first_scan, log_path, cfg)
     kwargs = open_log_kwargs(params)
     out_dir.mkdir(parents=True, exist_ok=True)
-    with Spool(out_dir) as spool:  # per-scan results go to disk: memory flat in log length
+    with Spool(out_dir) as spool, contextlib.ExitStack() as cleanup:  # per-scan results go to disk
         with open_log(log_path, **kwargs) as log:
             roles = log.resolve_roles(required=[], optional=RUN_ROLES)
             if "depth_points" in roles and "depth_image" in roles and "depth_image" not in kwargs["topic_overrides"]:
@@ -151,6 +151,7 @@ def run(log_path: Path, pipeline: str, filter_name: str, map_path: Path | None,
             icp_run = IcpRun(cfg, roles=roles, prior_map=prior_map, filters=filters,
                              initial=None if initial is None else initial[:2], static_tf=tf,
                              world_frame=world_frame, rows=spool)
+            cleanup.callback(icp_run.close)  # stops its scan worker on every way out
             main_roles = {k: v for k, v in roles.items() if k != "tf_static"
                           and not (k in ("wheel_encoders", "odom") and k != icp_run.odometry_source)
                           and not (k == "imu" and not cfg.use_imu_gyro)}
