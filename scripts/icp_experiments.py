@@ -12,9 +12,11 @@ Markdown report; ``--json`` also writes every number. Experiments:
    each filter pre-aligning ICP with its own prediction, with and without the yaw search;
 5. the convergence stop: the default configuration against the same with 25 fixed iterations;
 6. consistency over ICP sampling seeds 0-7 (IEKF, prior map, ``kinect-line`` and
-   ``kinect-circle``): one run's ANEES against the mean over seeds (docs/icp.md, "Consistency").
+   ``kinect-circle``): one run's ANEES against the mean over seeds (docs/icp.md, "Consistency");
+7. robustness over sampling seeds 0-7 with ICP pre-aligned with the prediction only (paper): how
+   often each filter recovers (final position error < 5 cm and yaw error < 2°).
 
-Usage: ``python scripts/icp_experiments.py [--out DIR] [--json FILE] [--only 1,2,3,4,5,6]``
+Usage: ``python scripts/icp_experiments.py [--out DIR] [--json FILE] [--only 1,2,3,4,5,6,7]``
 """
 
 from __future__ import annotations
@@ -161,11 +163,38 @@ def seed_spread(tmp: Path, report: list[str], numbers: dict) -> None:
     report.append("")
 
 
+RECOVERED_M, RECOVERED_DEG = 0.05, 2.0
+
+
+def robustness_over_seeds(tmp: Path, report: list[str], numbers: dict) -> None:
+    report += ["### Recovery from an initial yaw error over ICP sampling seeds 0-7 (`kinect-circle`, "
+               "prior map, per-filter ICP pre-aligned with the prediction only)", "",
+               f"A run recovers when its final position error is below {RECOVERED_M * 100:.0f} cm "
+               f"and its final yaw error below {RECOVERED_DEG:.0f}°.", "",
+               "| initial yaw error [°] | IEKF recovered | MEKF recovered |", "|---|---|---|"]
+    numbers["recovery"] = {}
+    for err in (45, 90, 135):
+        sigma = np.deg2rad(err)
+        ok = {"iekf": 0, "mekf": 0}
+        for k in SEEDS:
+            res = run_and_eval(LOGS["circle"], tmp / f"recover{err}_{k}",
+                               "--set", f"initial_yaw_error_deg={err}",
+                               "--set", f"initial_sigma_yaw_rad={sigma:.6f}",
+                               "--set", "prealign=per_filter", "--set", "yaw_search_sigma_deg=none",
+                               "--set", f"seed={k}")
+            for f, m in res.items():
+                ok[f] += int(np.hypot(m["final_x_m"], m["final_y_m"]) < RECOVERED_M
+                             and abs(m["final_yaw_deg"]) < RECOVERED_DEG)
+        numbers["recovery"][str(err)] = dict(ok, runs=len(SEEDS))
+        report.append(f"| {err} | {ok['iekf']} of {len(SEEDS)} | {ok['mekf']} of {len(SEEDS)} |")
+    report.append("")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", type=Path, help="keep the run folders here (default: a temporary folder)")
     ap.add_argument("--json", type=Path, help="write every number to this JSON file")
-    ap.add_argument("--only", default="1,2,3,4,5,6", help="experiments to run, e.g. 1,3")
+    ap.add_argument("--only", default="1,2,3,4,5,6,7", help="experiments to run, e.g. 1,3")
     args = ap.parse_args()
     only = {int(x) for x in args.only.split(",")}
     report: list[str] = []
@@ -183,6 +212,8 @@ def main() -> None:
             convergence_stop(tmp, report, numbers)
         if 6 in only:
             seed_spread(tmp, report, numbers)
+        if 7 in only:
+            robustness_over_seeds(tmp, report, numbers)
     print("\n".join(report))
     if args.json:
         args.json.write_text(json.dumps(numbers, indent=2, sort_keys=True) + "\n")
