@@ -408,7 +408,7 @@ class IcpLocalizer:
         points, normals = prepared
         names = list(self.filters)
         shared: ScanMeasurement | None = None
-        used_any = False
+        used_any = degenerate_any = False
         for name in names:
             f = self.filters[name]
             if self.cfg.prealign == "shared":
@@ -417,6 +417,7 @@ class IcpLocalizer:
                 meas = shared
             else:
                 meas = self._match(name, points, normals, t_ns)
+            degenerate_any |= bool(meas.noise.degenerate)
             if meas.usable:
                 used_any = True
                 if meas.noise.degenerate or meas.noise.downweighted:  # information form (eq. 14 / Hessian, weighted)
@@ -425,6 +426,7 @@ class IcpLocalizer:
                     rec = f.update(meas.R_y, meas.p_y, meas.noise.cov)
                 self.tracks[name].record_update(t_ns, rec)
             self._record(name, t_ns)
+        self.counts["scans_degenerate"] += int(degenerate_any)  # per scan, not per pre-alignment
         if used_any:
             self.counts["scans_used"] += 1
             if self.aggregate:
@@ -439,8 +441,6 @@ class IcpLocalizer:
                     for T0 in self._yaw_hypotheses(f)),
                    key=lambda m: (-m.icp.n_kept, np.nan_to_num(m.icp.residual_rms_m, nan=np.inf)))
         icp = meas.icp
-        if meas.noise.degenerate:
-            self.counts["scans_degenerate"] += 1
         self.diagnostics.append(ScanDiagnostics(
             t_ns=t_ns, filter=name, used=meas.usable, map_version=self.map.version,
             map_points=len(self.map), n_candidates=int(points.shape[0]), n_kept=icp.n_kept,

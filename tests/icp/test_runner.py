@@ -240,3 +240,18 @@ def test_a_run_without_any_input_has_no_result() -> None:
     assert any("no odometry" in n for n in run.notes) and any("no ground truth" in n for n in run.notes)
     with pytest.raises(PipelineError, match="no depth scans or odometry"):
         run.result()
+
+
+def test_degenerate_scans_are_counted_once_per_scan_whatever_the_prealignment() -> None:
+    log = indoor.make_corridor(3, 0.6, depth_size="160x120", map_density_per_m2=300)
+    messages = list(log.messages)
+    ply = log.side_files[".map.ply"]
+    prior = IcpMap.from_points(ply.points, ply.normals, IcpRunConfig().icp.map_voxel_m)
+    counts = {}
+    for prealign in ("shared", "per_filter"):
+        run = _drive(messages, prior, filters=("iekf", "mekf"),
+                     cfg=IcpRunConfig(prealign=prealign, scan_workers=0))
+        counts[prealign] = run.result().counts
+    for c in counts.values():  # the corridor is degenerate along its axis in every scan
+        assert c["scans_used"] > 0 and c["scans_degenerate"] == c["scans"]
+    assert counts["shared"]["scans_degenerate"] == counts["per_filter"]["scans_degenerate"]
