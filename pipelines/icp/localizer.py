@@ -250,8 +250,8 @@ class DiagnosticsTable(Columns):
 
 TRACK_COLUMNS: dict[str, tuple[tuple[int, ...], type]] = {
     "t_ns": ((), np.int64), "T": ((4, 4), np.float64), "quat_xyzw": ((4,), np.float64),
-    "P_body": ((6, 6), np.float64), "update_t_ns": ((), np.int64), "K": ((6, 6), np.float64), "innovation": ((6,), np.float64),
-    "correction": ((6,), np.float64), "P": ((6, 6), np.float64),
+    "P_body": ((6, 6), np.float64), "update_t_ns": ((), np.int64), "K": ((6, 6), np.float64),
+    "innovation": ((6,), np.float64), "correction": ((6,), np.float64), "P": ((6, 6), np.float64),
 }
 
 
