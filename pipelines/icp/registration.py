@@ -91,6 +91,7 @@ class _NearestMapPoints:
         self.at: np.ndarray | None = None  # (N, 3) where each point was last queried
         self.valid = np.zeros((0, k), dtype=bool)  # (N, k) candidate found within the bound
         self.cand = np.zeros((0, k), dtype=np.int64)  # (N, k) candidate map indices
+        self.cand_xyz = np.zeros((0, k, 3))  # (N, k, 3) their points
         self.lower = np.zeros(0)  # (N,) lower bound on the distance to any non-candidate at `at`
 
     def _refresh(self, x: np.ndarray, which: np.ndarray) -> None:
@@ -99,11 +100,12 @@ class _NearestMapPoints:
         self.at[which] = x[which]
         self.valid[which] = np.isfinite(d)
         self.cand[which] = np.where(np.isfinite(d), i, 0)
+        self.cand_xyz[which] = self.map_points[self.cand[which]]
         self.lower[which] = np.where(np.isfinite(d[:, -1]), d[:, -1], self.bound)
 
     def _nearest_candidate(self, x: np.ndarray, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Index and distance of the nearest candidate of points ``x`` (the rows ``rows``)."""
-        diff = self.map_points[self.cand[rows]] - x[:, None, :]  # (n, k, 3)
+        diff = self.cand_xyz[rows] - x[:, None, :]  # (n, k, 3)
         d2 = np.where(self.valid[rows], np.einsum("nkj,nkj->nk", diff, diff), np.inf)
         best = np.argmin(d2, axis=1)
         r = np.arange(x.shape[0])
@@ -118,6 +120,7 @@ class _NearestMapPoints:
             self.at = np.empty((n, 3))
             self.valid = np.empty((n, self.k), dtype=bool)
             self.cand = np.empty((n, self.k), dtype=np.int64)
+            self.cand_xyz = np.empty((n, self.k, 3))
             self.lower = np.empty(n)
             self._refresh(x, every)
             idx, dist = self._nearest_candidate(x, every)
