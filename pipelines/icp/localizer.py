@@ -65,8 +65,8 @@ class IcpRunConfig:
             ``i`` samples with its own generator seeded by ``(seed, i)`` (:func:`scan_seed`), so
             the result does not depend on where or in which order scans are prepared.
         scan_workers: processes that prepare scans (edge mask, normals, sampling) ahead of the
-            filters, in parallel with them (``IcpRun``); 0 prepares each scan in this process.
-            The outputs are identical either way.
+            filters, in parallel with them (``IcpRun``); 0 prepares each scan in this process
+            (as does a one-core machine). The outputs are identical either way.
     """
 
     icp: IcpConfig = field(default_factory=IcpConfig)

@@ -25,6 +25,7 @@ role                   use
 
 from __future__ import annotations
 
+import os
 import signal
 from collections import deque
 from collections.abc import Callable, Iterable, Mapping
@@ -235,7 +236,7 @@ class IcpRun:
 
     def _prepare(self, xyz: np.ndarray, index: int) -> Future:
         seed = scan_seed(self.cfg.seed, index)
-        if self.cfg.scan_workers == 0:
+        if self.cfg.scan_workers == 0 or (os.cpu_count() or 1) < 2:  # one core: no gain
             done: Future = Future()
             done.set_result(prepare_scan(xyz, self.cfg.icp, seed))
             return done
