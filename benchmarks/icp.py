@@ -68,7 +68,7 @@ STAGES: dict[str, tuple[str, tuple[str, ...], str]] = {
     "preprocess": ("pipelines/icp/preprocess.py", ("select_scan_points",), "sum"),
     # with the scan worker (default) preprocessing runs in the worker; the main process only
     # waits for a scan that is not ready yet
-    "scan_wait": ("concurrent/futures/_base.py", ("result",), "sum"),
+    "scan_wait": ("pipelines/icp/worker.py", ("result",), "sum"),
     "icp": ("pipelines/icp/registration.py", ("match_scan",), "sum"),
     "map_update": ("pipelines/icp/localizer.py", ("_maybe_aggregate", "_build_map"), "sum"),
     "filters": ("pipelines/icp/filters.py", ("predict", "update"), "sum"),

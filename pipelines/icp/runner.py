@@ -26,10 +26,8 @@ role                   use
 from __future__ import annotations
 
 import os
-import signal
 from collections import deque
 from collections.abc import Callable, Iterable, Mapping
-from concurrent.futures import Future, ProcessPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -44,6 +42,7 @@ from pipelines.icp.localizer import (
     pose_from_xyz_rpy, prepare_scan, scan_seed,
 )
 from pipelines.icp.map import IcpMap
+from pipelines.icp.worker import Pending, ScanWorker
 
 DEPTH_ROLES = ("depth_points", "depth_image")
 ODOMETRY_ROLES = ("wheel_encoders", "odom")
@@ -157,11 +156,11 @@ class IcpRun:
                            "quat_xyzw": ((4,), np.float64)}, self.rows)
         self.notes: list[str] = []
         # localizer inputs not yet applied, in order: scans wait for their preparation
-        self._queue: deque[tuple[Future | None, Callable[..., None]]] = deque()
+        self._queue: deque[tuple[Pending | None, Callable[..., None]]] = deque()
         self._scans_queued = 0
         self._n_scans = 0
         self._t_accepted: int | None = None
-        self._pool: ProcessPoolExecutor | None = None
+        self._worker: ScanWorker | None = None
         if self.odometry_source == "none":
             self.notes.append("no odometry: constant-velocity prediction "
                               f"(sigma_omega {cfg.icp.cv_sigma_omega_radps} rad/s, "
@@ -208,7 +207,7 @@ class IcpRun:
         return False
 
     # --- ordering -----------------------------------------------------------------------------
-    def _apply(self, t_ns: int, fn: Callable[..., None], prepared: Future | None = None) -> None:
+    def _apply(self, t_ns: int, fn: Callable[..., None], prepared: Pending | None = None) -> None:
         """Apply a localizer input now, or after the scans queued before it."""
         self._t_accepted = t_ns
         if prepared is None and not self._queue:
@@ -234,27 +233,19 @@ class IcpRun:
             self._scans_queued = 0
             raise
 
-    def _prepare(self, xyz: np.ndarray, index: int) -> Future:
+    def _prepare(self, xyz: np.ndarray, index: int) -> Pending:
         seed = scan_seed(self.cfg.seed, index)
         if self.cfg.scan_workers == 0 or (os.cpu_count() or 1) < 2:  # one core: no gain
-            done: Future = Future()
-            done.set_result(prepare_scan(xyz, self.cfg.icp, seed))
-            return done
-        if self._pool is None:
-            import multiprocessing
-
-            # forked where available (no re-import); the worker leaves Ctrl-C to this process
-            method = "fork" if "fork" in multiprocessing.get_all_start_methods() else None
-            self._pool = ProcessPoolExecutor(1, mp_context=multiprocessing.get_context(method),
-                                             initializer=signal.signal,
-                                             initargs=(signal.SIGINT, signal.SIG_IGN))
-        return self._pool.submit(prepare_scan, xyz, self.cfg.icp, seed)
+            return Pending(None, prepare_scan(xyz, self.cfg.icp, seed))
+        if self._worker is None:
+            self._worker = ScanWorker(self.cfg.icp)
+        return self._worker.submit(xyz, seed)
 
     def close(self) -> None:
         """Stop the scan worker (queued inputs not yet applied are dropped)."""
-        if self._pool is not None:
-            self._pool.shutdown(wait=True, cancel_futures=True)
-            self._pool = None
+        if self._worker is not None:
+            self._worker.close()
+            self._worker = None
 
     def __enter__(self) -> IcpRun:
         return self

@@ -198,9 +198,9 @@ def test_scans_prepared_in_a_worker_process_give_identical_outputs(line_sim, pri
         run = _drive(messages, prior_map if prior else None, filters=("iekf", "mekf"),
                      cfg=IcpRunConfig(scan_workers=workers))
         if workers:
-            assert run._pool is not None  # the worker really ran
+            assert run._worker is not None  # the worker really ran
         runs[workers] = run.result()
-        assert run._pool is None  # result() stops it
+        assert run._worker is None  # result() stops it
     a, b = runs[0], runs[1]
     assert a.counts == b.counts and a.counts["scans_used"] > 0
     for name in ("iekf", "mekf"):
