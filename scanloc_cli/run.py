@@ -277,9 +277,11 @@ def write_plots(plot_dir: Path, result: Any, trajs: dict, formats: tuple[str, ..
     firsts = [int(t.t_ns[0]) for t in trajs.values() if len(t)]
     t0 = min(firsts)
 
-    def poses_and_diagnostics() -> list[Path]:
-        written = plot_poses(plot_dir, result.ground_truth,
-                             [(n.upper(), t) for n, t in trajs.items()], formats)
+    named = [(n.upper(), t) for n, t in trajs.items()]
+
+    def overhead_and_diagnostics() -> list[Path]:
+        written = plot_poses(plot_dir, result.ground_truth, named, formats,
+                             views=("trajectories_xy",))
         d = result.diagnostics
         if len(d):
             sel = (d.n_kept > 0) & (d.filter == d.filter[0])  # the first pre-alignment's scans
@@ -290,8 +292,11 @@ def write_plots(plot_dir: Path, result: Any, trajs: dict, formats: tuple[str, ..
                     formats)
         return written
 
-    def gains() -> list[Path]:
-        return plot_gains(plot_dir, {n: ((tr.update_t_ns - t0) * 1e-9, tr.K)
-                                     for n, tr in result.tracks.items()}, formats)
+    def gains_and_time_series() -> list[Path]:
+        written = plot_gains(plot_dir, {n: ((tr.update_t_ns - t0) * 1e-9, tr.K)
+                                        for n, tr in result.tracks.items()}, formats)
+        return written + plot_poses(plot_dir, result.ground_truth, named, formats,
+                                    views=("xyz_time", "rpy_time"))
 
-    return run_jobs([poses_and_diagnostics, gains])
+    # two halves of about equal rendering time (measured), one in a forked child
+    return run_jobs([overhead_and_diagnostics, gains_and_time_series])

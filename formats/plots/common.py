@@ -66,32 +66,28 @@ def _thinned(traj: Trajectory) -> Trajectory:
                       np.asarray(traj.quat_xyzw)[sl], traj.frame_id)
 
 
+POSE_VIEWS = ("trajectories_xy", "xyz_time", "rpy_time")
+
+
 def plot_poses(out: Path, gt: Trajectory | None, named: Sequence[tuple[str, Trajectory]],
-               formats: tuple[str, ...] = ("png", "pdf")) -> list[Path]:
+               formats: tuple[str, ...] = ("png", "pdf"),
+               views: Sequence[str] = POSE_VIEWS) -> list[Path]:
     """Overhead XY view (``trajectories_xy``), x/y/z (``xyz_time``) and roll/pitch/yaw
-    (``rpy_time``) against time, each estimate labelled, ground truth dashed when given."""
+    (``rpy_time``) against time, each estimate labelled, ground truth dashed when given;
+    ``views`` picks some of them."""
     gt = _thinned(gt) if gt is not None else None  # long logs: a drawable number of points
     named = [(label, _thinned(traj)) for label, traj in named]
     firsts = [int(t.t_ns[0]) for _, t in named if len(t)] + ([int(gt.t_ns[0])] if gt is not None and len(gt) else [])
     t0 = min(firsts) if firsts else 0
     written: list[Path] = []
-    fig, ax = plt.subplots(figsize=(6.5, 6))
-    if gt is not None:
-        ax.plot(gt.xyz[:, 0], gt.xyz[:, 1], **GT_STYLE)
-    for label, traj in named:
-        ax.plot(traj.xyz[:, 0], traj.xyz[:, 1], linewidth=1.0, label=label)
-    ax.set_xlabel("x [m]")
-    ax.set_ylabel("y [m]")
-    ax.set_aspect("equal", adjustable="datalim")
-    ax.set_title("Overhead view")
-    ax.legend(loc="best", fontsize="small")
-    ax.grid(True, alpha=0.3)
-    written += save_figure(fig, out / "trajectories_xy", formats)
-
+    if "trajectories_xy" in views:
+        written += _plot_xy(out, gt, named, formats)
     for stem, labels, of in (
         ("xyz_time", ("x [m]", "y [m]", "z [m]"), lambda t: t.xyz),
         ("rpy_time", ("roll [deg]", "pitch [deg]", "yaw [deg]"), rpy_deg),
     ):
+        if stem not in views:
+            continue
         fig, axes = plt.subplots(3, 1, figsize=(8, 7), sharex=True)
         gt_vals = of(gt) if gt is not None else None
         for k, axk in enumerate(axes):
@@ -105,3 +101,19 @@ def plot_poses(out: Path, gt: Trajectory | None, named: Sequence[tuple[str, Traj
         axes[-1].set_xlabel("time [s]")
         written += save_figure(fig, out / stem, formats)
     return written
+
+
+def _plot_xy(out: Path, gt: Trajectory | None, named: Sequence[tuple[str, Trajectory]],
+             formats: tuple[str, ...]) -> list[Path]:
+    fig, ax = plt.subplots(figsize=(6.5, 6))
+    if gt is not None:
+        ax.plot(gt.xyz[:, 0], gt.xyz[:, 1], **GT_STYLE)
+    for label, traj in named:
+        ax.plot(traj.xyz[:, 0], traj.xyz[:, 1], linewidth=1.0, label=label)
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_title("Overhead view")
+    ax.legend(loc="best", fontsize="small")
+    ax.grid(True, alpha=0.3)
+    return save_figure(fig, out / "trajectories_xy", formats)
