@@ -297,6 +297,9 @@ def child(mode: str, log_path: Path, out_dir: Path, preset: str, plots: bool) ->
         prof.disable()
     result: dict[str, Any] = {"in_process_s": time.perf_counter() - t0}
     if mode == "trace":
+        import gc
+
+        gc.collect()  # "end" is what stays reachable, not figure cycles awaiting the collector
         current, peak = tracemalloc.get_traced_memory()
         tracemalloc.stop()
         result.update(tracemalloc_peak_mib=peak / 2**20, tracemalloc_end_mib=current / 2**20)

@@ -31,6 +31,7 @@ def save_figure(fig: "plt.Figure", path: Path, formats: tuple[str, ...] = ("png"
         out = path.with_suffix("." + fmt)
         atomic_write_bytes(out, buf.getvalue())
         written.append(out)
+    fig.clear()  # drops the artists (and their data) now, not when the cycle collector runs
     plt.close(fig)
     return written
 
