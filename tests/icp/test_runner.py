@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
@@ -197,8 +199,8 @@ def test_scans_prepared_in_a_worker_process_give_identical_outputs(line_sim, pri
     for workers in (0, 1):
         run = _drive(messages, prior_map if prior else None, filters=("iekf", "mekf"),
                      cfg=IcpRunConfig(scan_workers=workers))
-        if workers:
-            assert run._worker is not None  # the worker really ran
+        if workers and (os.cpu_count() or 1) > 1:
+            assert run._worker is not None  # the worker really ran (not on one core)
         runs[workers] = run.result()
         assert run._worker is None  # result() stops it
     a, b = runs[0], runs[1]
