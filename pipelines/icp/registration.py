@@ -127,8 +127,8 @@ class _NearestMapPoints:
         else:
             idx, dist = self._nearest_candidate(x, every)
             moved = x - self.at
-            # NaN (inf - inf) where a point had no candidate: stale too
-            stale = np.flatnonzero(~(dist < self.lower - np.sqrt(np.einsum("ij,ij->i", moved, moved))))
+            # a point without candidates (dist = inf) is always stale
+            stale = np.flatnonzero(dist >= self.lower - np.sqrt(np.einsum("ij,ij->i", moved, moved)))
             if stale.size:
                 self._refresh(x, stale)  # freshly queried points are exact
                 idx[stale], dist[stale] = self._nearest_candidate(x[stale], stale)
