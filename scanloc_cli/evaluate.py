@@ -138,6 +138,8 @@ TABLE_ROWS = (
     ("completeness", "completeness [-]"), ("poses", "poses associated"),
     ("time_offset_s", "time offset [s]"),
     ("anees", "ANEES [-]"), ("anees_lo", "ANEES 95% lo"), ("anees_hi", "ANEES 95% hi"),
+    ("anees_n_eff", "NEES independent samples"), ("anees_lo_corr", "ANEES 95% lo, correlated"),
+    ("anees_hi_corr", "ANEES 95% hi, correlated"),
     ("nees_inside_3sigma", "inside 3σ [-]"),
 )
 

@@ -149,17 +149,22 @@ SEEDS = range(8)
 
 def seed_spread(tmp: Path, report: list[str], numbers: dict) -> None:
     report += ["### Consistency over ICP sampling seeds (IEKF, prior map, `--set seed=K`)", "",
-               "| log | ANEES, seed 0 | mean over seeds 0-7 | min | max | seeds inside | 95 % interval |",
-               "|---|---|---|---|---|---|---|"]
+               "| log | ANEES, seed 0 | mean over seeds 0-7 | min | max | seeds inside | 95 % interval "
+               "| independent samples (mean) | seeds inside the correlated interval |",
+               "|---|---|---|---|---|---|---|---|---|"]
     numbers["seeds"] = {}
     for scen in ("line", "circle"):
         runs = [run_and_eval(LOGS[scen], tmp / f"seed_{scen}_{k}", "--filter", "iekf",
                              "--set", f"seed={k}")["iekf"] for k in SEEDS]
         a = np.array([m["anees"] for m in runs])
         lo, hi = runs[0]["anees_lo"], runs[0]["anees_hi"]
-        numbers["seeds"][scen] = {"anees": a.tolist(), "mean": float(a.mean()), "lo": lo, "hi": hi}
+        n_eff = np.array([m["anees_n_eff"] for m in runs])
+        inside_corr = sum(m["nees_consistent_corr"] for m in runs)
+        numbers["seeds"][scen] = {"anees": a.tolist(), "mean": float(a.mean()), "lo": lo, "hi": hi,
+                                  "n_eff": n_eff.tolist(), "inside_corr": int(inside_corr)}
         report.append(f"| kinect-{scen} | {a[0]:.2f} | {a.mean():.2f} | {a.min():.2f} | {a.max():.2f} "
-                      f"| {int(((a >= lo) & (a <= hi)).sum())} of {len(a)} | [{lo:.2f}, {hi:.2f}] |")
+                      f"| {int(((a >= lo) & (a <= hi)).sum())} of {len(a)} | [{lo:.2f}, {hi:.2f}] "
+                      f"| {n_eff.mean():.0f} of {runs[0]['poses']} | {inside_corr} of {len(a)} |")
     report.append("")
 
 

@@ -138,6 +138,11 @@ class EvalResult:
             out["anees_hi"] = hi
             out["nees_dof"] = float(self.nees["mean_dof"])  # type: ignore[arg-type]
             out["nees_consistent"] = int(bool(self.nees["consistent"]))
+            lo_c, hi_c = self.nees["interval_corr"]  # type: ignore[misc]
+            out["anees_n_eff"] = float(self.nees["n_eff"])  # type: ignore[arg-type]
+            out["anees_lo_corr"] = lo_c
+            out["anees_hi_corr"] = hi_c
+            out["nees_consistent_corr"] = int(bool(self.nees["consistent_corr"]))
             out["nees_inside_3sigma"] = float(self.nees["inside_3sigma"])  # type: ignore[arg-type]
         return out
 
@@ -153,6 +158,7 @@ def metric_names(with_nees: bool = True) -> list[str]:
     names += ["poses", "time_offset_s"]
     if with_nees:
         names += ["anees", "anees_lo", "anees_hi", "nees_dof", "nees_consistent",
+                  "anees_n_eff", "anees_lo_corr", "anees_hi_corr", "nees_consistent_corr",
                   "nees_inside_3sigma"]
     return names
 

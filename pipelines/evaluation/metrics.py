@@ -281,6 +281,33 @@ def pose_error_vector(est: Trajectory, gt: Trajectory, perturbation: str = "deco
     return xi[:, _order_index(est.cov_order)]
 
 
+def effective_sample_size(x: np.ndarray) -> float:
+    """Number of independent samples a correlated series ``x`` ``(N,)`` is worth, in ``[1, N]``.
+
+    ``N / τ`` with the integrated autocorrelation time ``τ = 1 + 2 Σ_k ρ_k``, the sum taken over
+    Geyer's initial positive sequence (pairs ``ρ_2m + ρ_2m+1`` while positive; Geyer 1992,
+    "Practical Markov chain Monte Carlo", Stat. Sci. 7). Independent samples give about ``N``.
+    """
+    x = np.asarray(x, dtype=np.float64)
+    n = x.shape[0]
+    if n < 4:
+        return float(n)
+    d = x - x.mean()
+    var = float(d @ d)
+    if var <= 0.0:
+        return float(n)
+    m = 1 << int(np.ceil(np.log2(2 * n)))  # zero-padded FFT: linear, not circular, correlation
+    f = np.fft.rfft(d, m)
+    rho = np.fft.irfft(f * np.conj(f), m)[:n] / var
+    tau = -1.0
+    for k in range(0, n - 1, 2):
+        pair = rho[k] + rho[k + 1]
+        if pair <= 0.0:
+            break
+        tau += 2.0 * pair
+    return float(np.clip(n / max(tau, 1e-12), 1.0, n))
+
+
 def nees(est: Trajectory, gt: Trajectory, confidence: float = 0.95,
          perturbation: str = "decoupled") -> dict[str, object]:
     """Normalised estimation error squared of every pose and its average.
@@ -292,8 +319,13 @@ def nees(est: Trajectory, gt: Trajectory, confidence: float = 0.95,
     The average over N poses is consistent when inside
     ``[chi2_{(1-c)/2}(sum d) / N, chi2_{(1+c)/2}(sum d) / N]``.
 
+    That interval assumes independent poses. A filter's errors are correlated in time, so
+    ``n_eff`` (:func:`effective_sample_size` of the NEES series) and ``interval_corr``, the same
+    χ² interval for ``n_eff`` poses of the mean dof, say what one run can claim.
+
     Returns:
         ``nees`` ``(N,)``, ``dof`` ``(N,)``, ``anees``, ``interval`` (lo, hi), ``consistent``,
+        ``n_eff``, ``interval_corr`` (lo, hi), ``consistent_corr``,
         ``inside_3sigma`` (share of poses with every component within 3 sigma) and
         ``inside_3sigma_axis`` (per state name).
 
@@ -319,11 +351,16 @@ def nees(est: Trajectory, gt: Trajectory, confidence: float = 0.95,
     total = int(dof.sum())
     lo = float(chi2.ppf((1.0 - confidence) / 2.0, total) / n)
     hi = float(chi2.ppf((1.0 + confidence) / 2.0, total) / n)
+    n_eff = effective_sample_size(per_pose)
+    dof_eff = total / n * n_eff
+    lo_c = float(chi2.ppf((1.0 - confidence) / 2.0, dof_eff) / n_eff)
+    hi_c = float(chi2.ppf((1.0 + confidence) / 2.0, dof_eff) / n_eff)
     sigma = np.sqrt(np.clip(np.diagonal(P, axis1=1, axis2=2), 0.0, None))
     inside = np.abs(xi) <= 3.0 * sigma
     return {
         "nees": per_pose, "dof": dof, "anees": anees, "interval": (lo, hi),
         "consistent": bool(lo <= anees <= hi), "mean_dof": float(total / n),
+        "n_eff": n_eff, "interval_corr": (lo_c, hi_c), "consistent_corr": bool(lo_c <= anees <= hi_c),
         "inside_3sigma": float(np.mean(np.all(inside, axis=1))),
         "inside_3sigma_axis": {name: float(v) for name, v in zip(est.cov_order, inside.mean(0))},
         "xi": xi, "sigma": sigma,

@@ -227,3 +227,34 @@ def test_nees_rank_deficient_covariance_uses_its_range() -> None:
     r = nees(replace(est, cov=P), gt)
     assert r["mean_dof"] == 5.0
     assert np.isfinite(r["anees"])
+
+
+def test_effective_sample_size_of_independent_and_ar1_series() -> None:
+    from pipelines.evaluation.metrics import effective_sample_size
+
+    rng = np.random.default_rng(9)
+    n = 20000
+    iid = rng.chisquare(6, n)
+    assert 0.9 * n < effective_sample_size(iid) <= n
+    # x_t AR(1) with coefficient phi, unit variance: corr(x_t², x_t+k²) = phi^2k, so
+    # tau = (1 + phi²) / (1 - phi²) and N_eff = N / tau
+    phi = 0.9
+    x = np.empty(n)
+    x[0] = rng.normal()
+    e = rng.normal(scale=np.sqrt(1 - phi**2), size=n)
+    for t in range(1, n):
+        x[t] = phi * x[t - 1] + e[t]
+    tau = (1 + phi**2) / (1 - phi**2)
+    assert effective_sample_size(x**2) == pytest.approx(n / tau, rel=0.2)
+    assert effective_sample_size(np.ones(10)) == 10.0  # no variation: nothing to correct
+
+
+def test_correlated_nees_interval_is_wider_and_equal_for_independent_poses() -> None:
+    est, gt = _filter_run(seed=6)
+    r = nees(est, gt)
+    lo, hi = r["interval"]
+    lo_c, hi_c = r["interval_corr"]
+    assert 0.9 * len(est) < r["n_eff"] <= len(est)  # independent errors: about N
+    assert lo_c <= lo and hi <= hi_c  # never narrower
+    assert (lo_c, hi_c) == pytest.approx((lo, hi), rel=0.01)
+    assert r["consistent_corr"] == (lo_c <= r["anees"] <= hi_c)
