@@ -103,29 +103,32 @@ class _NearestMapPoints:
         self.cand_xyz[which] = self.map_points[self.cand[which]]
         self.lower[which] = np.where(np.isfinite(d[:, -1]), d[:, -1], self.bound)
 
-    def _nearest_candidate(self, x: np.ndarray, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Index and distance of the nearest candidate of points ``x`` (the rows ``rows``)."""
-        diff = self.cand_xyz[rows] - x[:, None, :]  # (n, k, 3)
-        d2 = np.where(self.valid[rows], np.einsum("nkj,nkj->nk", diff, diff), np.inf)
+    def _nearest_candidate(self, x: np.ndarray, rows: np.ndarray | None = None
+                           ) -> tuple[np.ndarray, np.ndarray]:
+        """Index and distance of the nearest candidate of points ``x`` (the rows ``rows``, or
+        all without copying the candidate arrays)."""
+        cand_xyz, valid, cand = ((self.cand_xyz, self.valid, self.cand) if rows is None else
+                                 (self.cand_xyz[rows], self.valid[rows], self.cand[rows]))
+        diff = cand_xyz - x[:, None, :]  # (n, k, 3)
+        d2 = np.where(valid, np.einsum("nkj,nkj->nk", diff, diff), np.inf)
         best = np.argmin(d2, axis=1)
         r = np.arange(x.shape[0])
-        return self.cand[rows, best], np.sqrt(d2[r, best])
+        return cand[r, best], np.sqrt(d2[r, best])
 
     def query(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``(idx, found)`` ``(N,)`` for points ``x`` ``(N, 3)`` in the map frame (same N every call);
         ``idx`` is meaningful where ``found``."""
         n = x.shape[0]
-        every = np.arange(n)
         if self.at is None:
             self.at = np.empty((n, 3))
             self.valid = np.empty((n, self.k), dtype=bool)
             self.cand = np.empty((n, self.k), dtype=np.int64)
             self.cand_xyz = np.empty((n, self.k, 3))
             self.lower = np.empty(n)
-            self._refresh(x, every)
-            idx, dist = self._nearest_candidate(x, every)
+            self._refresh(x, np.arange(n))
+            idx, dist = self._nearest_candidate(x)
         else:
-            idx, dist = self._nearest_candidate(x, every)
+            idx, dist = self._nearest_candidate(x)
             moved = x - self.at
             # a point without candidates (dist = inf) is always stale
             stale = np.flatnonzero(dist >= self.lower - np.sqrt(np.einsum("ij,ij->i", moved, moved)))
