@@ -131,8 +131,7 @@ class IcpRun:
         rows: where per-scan results are kept (default in memory; ``scanloc run`` spools them to
             disk so memory stays flat in log length).
 
-    Call :meth:`close` (or use it as a context manager) when not calling :meth:`result`, to stop
-    the scan worker.
+    Call :meth:`close` when not calling :meth:`result`, to stop the scan worker.
     """
 
     def __init__(self, cfg: IcpRunConfig, *, roles: Mapping[str, str], prior_map: IcpMap | None,
@@ -207,6 +206,10 @@ class IcpRun:
         return False
 
     # --- ordering -----------------------------------------------------------------------------
+    def _older_than_accepted(self, t_ns: int) -> bool:
+        """True for an input stamped before the last one accepted (it would turn time back)."""
+        return self._t_accepted is not None and t_ns < self._t_accepted
+
     def _apply(self, t_ns: int, fn: Callable[..., None], prepared: Pending | None = None) -> None:
         """Apply a localizer input now, or after the scans queued before it."""
         self._t_accepted = t_ns
@@ -247,12 +250,6 @@ class IcpRun:
             self._worker.close()
             self._worker = None
 
-    def __enter__(self) -> IcpRun:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
-
     def _loc(self, t_ns: int, frame_id: str | None = None) -> IcpLocalizer:
         if self.localizer is None:
             T0 = self.initial[1] if self.initial is not None else pose_from_xyz_rpy(self.cfg.initial_pose_xyz_rpy)
@@ -278,7 +275,7 @@ class IcpRun:
             raise PipelineError("icp: unorganized point clouds are not supported; "
                                 "the depth camera must publish organized clouds or depth images")
         loc = self._loc(t_ns, cloud.header.frame_id)
-        if self._t_accepted is not None and t_ns < self._t_accepted:
+        if self._older_than_accepted(t_ns):
             return
         xyz = cloud.xyz
         index = self._n_scans
@@ -298,7 +295,7 @@ class IcpRun:
         if js.position.shape[0] <= max(i, j):
             return False
         loc = self._loc(t_ns)
-        if self._t_accepted is not None and t_ns < self._t_accepted:
+        if self._older_than_accepted(t_ns):
             return False
         left, right = float(js.position[i]), float(js.position[j])
         self._apply(t_ns, lambda: loc.on_wheel_counts(t_ns, left, right))

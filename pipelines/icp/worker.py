@@ -31,9 +31,6 @@ class Pending:
         self._value = value
         self._error: str | None = None
 
-    def done(self) -> bool:
-        return self._value is not None
-
     def result(self) -> Prepared:
         while self._value is None:
             if self._error is not None:
