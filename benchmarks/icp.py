@@ -64,7 +64,7 @@ QUICK = Plan(map_density_per_m2=1000.0, core_size="160x120", core_duration_s=1.0
 STAGES: dict[str, tuple[str, tuple[str, ...], str]] = {
     "read_decode": ("formats/logreader.py", ("open_log", "messages", "_merged", "_decoded"), "nested"),
     "depth_to_cloud": ("formats/decode.py", ("depth_to_cloud",), "sum"),
-    "load_map": ("scanloc_cli/run.py", ("_load_map",), "sum"),
+    "load_map": ("pipelines/icp/runner.py", ("load_map",), "sum"),
     "preprocess": ("pipelines/icp/preprocess.py", ("select_scan_points",), "sum"),
     # with the scan worker (default) preprocessing runs in the worker; the main process only
     # waits for a scan that is not ready yet
@@ -72,7 +72,7 @@ STAGES: dict[str, tuple[str, tuple[str, ...], str]] = {
     "icp": ("pipelines/icp/registration.py", ("match_scan",), "sum"),
     "map_update": ("pipelines/icp/localizer.py", ("_maybe_aggregate", "_build_map"), "sum"),
     "filters": ("pipelines/icp/filters.py", ("predict", "update"), "sum"),
-    "write_files": ("scanloc_cli/run.py", ("write_outputs",), "sum"),
+    "write_files": ("scanloc_cli/run.py", ("write_outputs",), "sum"),  # ICP's own files inside
     "plots": ("scanloc_cli/run.py", ("write_plots",), "sum"),
 }
 
@@ -120,14 +120,15 @@ def scan_inputs(log_path: Path, n_scans: int, cfg: Any, seed: int) -> list[dict[
     from formats.logreader import open_log
     from pipelines import lie
     from pipelines.icp.preprocess import select_scan_points
-    from pipelines.icp.runner import StaticTransforms, pose_matrix
+    from formats.poses import pose_matrix
+    from pipelines.common.frames import FrameTree
 
     rng = np.random.default_rng(seed)
-    tf, info, gt, depths = StaticTransforms(), None, {}, []
+    tf, info, gt, depths = FrameTree(), None, {}, []
     with open_log(log_path) as log:
         for m in log.messages(LOG_TOPICS):
             if m.role == "tf_static":
-                tf.add(m.record)
+                tf.add(m.record, static=True)
             elif m.role == "camera_info":
                 info = m.record
             elif m.role == "ground_truth":

@@ -14,9 +14,11 @@ Formats (:func:`read_ground_truth` picks one from the source):
   per frame. Frames with empty cells (tracking lost) are skipped. Positions in
   millimetres or centimetres are converted to metres. Stamps are ``Time (Seconds)``
   from the start of the take plus ``start_ns``;
-- a topic of a log (``LOG:/topic`` or ``LOG`` with ``topic=``): PoseStamped,
-  PoseWithCovarianceStamped, TransformStamped, Odometry, or TFMessage filtered by child
-  frame, read through :func:`formats.logreader.open_log`.
+- a topic of a log (``LOG:/topic`` or ``LOG`` with ``topic=``): any message holding poses
+  (:mod:`formats.poses`: PoseStamped, PoseWithCovarianceStamped, TransformStamped,
+  Odometry, Path, or TFMessage filtered by child frame), read through
+  :func:`formats.logreader.open_log`. A Path's poses are each taken once, skipping those
+  not newer than the last pose taken (a Path is often republished as it grows).
 """
 
 from __future__ import annotations
@@ -29,10 +31,10 @@ from pathlib import Path
 
 import numpy as np
 
+from formats import records
 from formats.errors import DataError, FileFormatError, TopicError, UsageError
-from formats.records import (
-    Odometry, Pose, PoseWithCovariance, TFMessage, Trajectory, Transform,
-)
+from formats.poses import poses_of
+from formats.records import Trajectory
 
 NS_PER_S = 1_000_000_000
 LOG_SUFFIXES = (".mcap", ".bag", ".db3")
@@ -379,8 +381,11 @@ def read_log_trajectory(path: PathLike, topic: str | None, *, child_frame: str |
                         role: str = "ground_truth") -> Trajectory:
     """Poses of one topic of a log as a trajectory (header stamps).
 
+    The topic's messages are read with :func:`formats.poses.poses_of`.
     PoseWithCovarianceStamped and Odometry covariances (ROS order x y z rx ry rz, in the
-    header frame) are kept with ``cov_frame="world"`` unless they are all zero.
+    header frame) are kept with ``cov_frame="world"`` unless they are all zero. Path
+    poses not newer than the last Path pose taken are skipped (a republished, growing
+    Path gives each pose once).
 
     Args:
         path: log file or ROS 2 bag folder.
@@ -402,6 +407,7 @@ def read_log_trajectory(path: PathLike, topic: str | None, *, child_frame: str |
     covs: list[np.ndarray] = []
     frame_id = ""
     children: set[str] = set()
+    last_path_ns: int | None = None
     with open_log(path) as log:
         if topic is None:
             topic = log.resolve_roles([role])[role]
@@ -410,37 +416,25 @@ def read_log_trajectory(path: PathLike, topic: str | None, *, child_frame: str |
             raise TopicError(f"{path}: no topic {topic} (log has {names})")
         where = f"{path}: topic {topic}"
         for m in log.messages({role: topic}):
-            rec = m.record
-            items: list[tuple[int, str, str, np.ndarray, np.ndarray, np.ndarray | None]] = []
-            if isinstance(rec, TFMessage):
-                items = [(tf.header.stamp_ns, tf.header.frame_id, tf.child_frame_id,
-                          tf.translation, tf.quat_xyzw, None) for tf in rec.transforms]
-            elif isinstance(rec, Transform):
-                items = [(rec.header.stamp_ns, rec.header.frame_id, rec.child_frame_id,
-                          rec.translation, rec.quat_xyzw, None)]
-            elif isinstance(rec, Odometry):
-                items = [(rec.header.stamp_ns, rec.header.frame_id, rec.child_frame_id,
-                          rec.position, rec.quat_xyzw, rec.pose_cov)]
-            elif isinstance(rec, PoseWithCovariance):
-                items = [(rec.header.stamp_ns, rec.header.frame_id, "", rec.position,
-                          rec.quat_xyzw, rec.cov)]
-            elif isinstance(rec, Pose):
-                items = [(rec.header.stamp_ns, rec.header.frame_id, "", rec.position,
-                          rec.quat_xyzw, None)]
-            else:
-                raise UsageError(f"{where}: {type(rec).__name__} messages hold no pose "
-                                 "(need PoseStamped, PoseWithCovarianceStamped, "
-                                 "TransformStamped, Odometry or TFMessage)")
-            for stamp, parent, child, p, q, c in items:
-                if child_frame is not None and child != child_frame:
+            try:
+                items = poses_of(m.record)
+            except UsageError as err:
+                raise UsageError(f"{where}: {err}") from None
+            is_path = isinstance(m.record, records.Path)
+            for pose in items:
+                if is_path:  # a Path is often republished growing: take each pose once
+                    if last_path_ns is not None and pose.stamp_ns <= last_path_ns:
+                        continue
+                    last_path_ns = pose.stamp_ns
+                if child_frame is not None and pose.child != child_frame:
                     continue
-                children.add(child)
-                frame_id = parent or frame_id
-                t_ns.append(int(stamp))
-                xyz.append(np.asarray(p, dtype=np.float64))
-                quat.append(np.asarray(q, dtype=np.float64))
-                if c is not None:
-                    covs.append(np.asarray(c, dtype=np.float64).reshape(6, 6))
+                children.add(pose.child)
+                frame_id = pose.parent or frame_id
+                t_ns.append(pose.stamp_ns)
+                xyz.append(pose.xyz)
+                quat.append(pose.quat_xyzw)
+                if pose.cov is not None:
+                    covs.append(pose.cov)
     if len(children) > 1:
         raise UsageError(f"{where}: transforms of several child frames "
                          f"({', '.join(sorted(children))}); choose one with --gt-child-frame")

@@ -63,12 +63,21 @@ class Spool:
     """A hidden folder of :class:`SpooledRows` (inside ``parent``); a context manager.
 
     Calling the spool (``spool(row_shape, dtype)``) makes a new row store, so it can be passed
-    wherever a rows factory is expected.
+    wherever a rows factory is expected. The folder (and ``parent``, if missing) is created with
+    the first store, so a run that stops before storing anything leaves nothing behind.
     """
 
     def __init__(self, parent: str | os.PathLike[str]) -> None:
-        self.dir = Path(tempfile.mkdtemp(prefix=".scanloc-spool-", dir=parent))
+        self.parent = Path(parent)
+        self._dir: Path | None = None
         self._stores: list[SpooledRows] = []
+
+    @property
+    def dir(self) -> Path:
+        if self._dir is None:
+            self.parent.mkdir(parents=True, exist_ok=True)
+            self._dir = Path(tempfile.mkdtemp(prefix=".scanloc-spool-", dir=self.parent))
+        return self._dir
 
     def __call__(self, row_shape: tuple[int, ...] = (), dtype: Any = np.float64) -> SpooledRows:
         store = SpooledRows(self.dir / f"{len(self._stores):04d}.bin", row_shape, dtype)
@@ -78,7 +87,8 @@ class Spool:
     def close(self) -> None:
         for store in self._stores:
             store.close()
-        shutil.rmtree(self.dir, ignore_errors=True)
+        if self._dir is not None:
+            shutil.rmtree(self._dir, ignore_errors=True)
 
     def __enter__(self) -> Spool:
         return self

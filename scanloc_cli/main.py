@@ -23,6 +23,7 @@ COMMANDS: dict[str, str] = {
     "eval": "scanloc_cli.evaluate:evaluate",
     "simulate": "scanloc_cli.simulate:simulate",
     "config": "scanloc_cli.config:config",
+    "pipelines": "scanloc_cli.listing:pipelines",
 }
 
 

@@ -7,6 +7,8 @@ from typing import Any, TypeVar
 
 import click
 
+from pipelines import registry
+
 F = TypeVar("F", bound=Callable[..., Any])
 
 
@@ -47,3 +49,18 @@ def open_log_kwargs(params: dict[str, Any]) -> dict[str, Any]:
         "time_source": params.get("time_source", "header"),
         "skip_bad": bool(params.get("skip_bad", False)),
     }
+
+
+class PipelineChoice(click.ParamType):
+    """``--pipeline NAME``, checked against the registry when parsed (plug-ins included)."""
+
+    name = "pipeline"
+
+    def get_metavar(self, param: click.Parameter, *args: Any, **kwargs: Any) -> str:
+        return "[" + "|".join(registry.names()) + "]"
+
+    def convert(self, value: Any, param: click.Parameter | None, ctx: click.Context | None) -> str:
+        if value not in registry.names():
+            self.fail(f"{value!r} is not a pipeline; choose from {', '.join(registry.names())}",
+                      param, ctx)
+        return str(value)

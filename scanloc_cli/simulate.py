@@ -8,14 +8,9 @@ from typing import Any
 import click
 
 from formats.errors import UsageError
+from formats.sidefiles import side_file_path
 
 LOG_SUFFIXES = {".mcap": "mcap", ".bag": "ros1"}
-
-
-def side_file_path(out: Path, suffix: str) -> Path:
-    """``kinect-line.mcap`` + ``.map.ply`` -> ``kinect-line.map.ply`` (bag folders keep their name)."""
-    stem = out.name[: -len(out.suffix)] if out.suffix in LOG_SUFFIXES else out.name
-    return out.with_name(stem + suffix)
 
 
 def write_side_file(path: Path, value: Any) -> None:

@@ -16,13 +16,14 @@ The pipeline is pure computation: the caller reads the log and writes the output
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from formats.errors import ConfigError, PipelineError
 from pipelines import lie
+from pipelines.common.rows import Columns, RowsFactory
 from pipelines.icp import inputs
 from pipelines.icp.config import IcpConfig
 from pipelines.icp.filters import InvariantEKF, MultiplicativeEKF, UpdateRecord, mekf_P_from_body
@@ -51,7 +52,12 @@ class IcpRunConfig:
             initial pose (robustness experiments); 0 by default.
         initial_pose_xyz_rpy: initial pose (m, rad) when the log has no ground truth to start from.
         camera_xyz_rpy: ``T_body_sensor`` (m, rad: roll, pitch, yaw of the optical frame) used when
-            the log has no ``/tf_static`` from the body to the depth frame.
+            the log's TF does not link ``body_frame`` to the depth frame.
+        camera_extrinsic: where ``T_body_sensor`` comes from: ``auto`` (the log's ``/tf_static``
+            or ``/tf`` when they link ``body_frame`` to the scans' frame, else ``camera_xyz_rpy``
+            with a note), ``tf`` (the log's TF; an error when it has no such transform) or
+            ``config`` (``camera_xyz_rpy`` whatever the log holds).
+        body_frame: the robot body frame of the extrinsic lookup.
         aggregate_map: add scans with enough novel content to the map (``icp.novelty_*``):
             ``auto`` only when the map is built from the first scan (a prior map is trusted as
             given: a sparse prior map would make every scan look novel), ``always`` or ``never``.
@@ -81,6 +87,8 @@ class IcpRunConfig:
     initial_pose_xyz_rpy: tuple[float, float, float, float, float, float] = (0.0,) * 6
     camera_xyz_rpy: tuple[float, float, float, float, float, float] = (
         0.0, 0.0, 0.0, -np.pi / 2, 0.0, -np.pi / 2)
+    camera_extrinsic: str = "auto"
+    body_frame: str = "base_link"
     aggregate_map: str = "auto"
     yaw_search_sigma_deg: float | None = 10.0
     yaw_search_step_deg: float = 15.0
@@ -92,6 +100,10 @@ class IcpRunConfig:
             raise ConfigError(f"scan_workers: expected 0 or 1, got {self.scan_workers!r}")
         if self.odometry not in ODOMETRY_SOURCES:
             raise ConfigError(f"odometry: expected one of {list(ODOMETRY_SOURCES)}, got {self.odometry!r}")
+        if self.camera_extrinsic not in ("auto", "tf", "config"):
+            raise ConfigError(f"camera_extrinsic: expected 'auto', 'tf' or 'config', got {self.camera_extrinsic!r}")
+        if not self.body_frame:
+            raise ConfigError("body_frame: must not be empty")
         if self.aggregate_map not in ("auto", "always", "never"):
             raise ConfigError(f"aggregate_map: expected 'auto', 'always' or 'never', got {self.aggregate_map!r}")
         if not self.yaw_search_step_deg > 0:
@@ -158,60 +170,6 @@ class ScanDiagnostics:
     unobservable_body: np.ndarray  # (k, 6)
     n_weak: int  # directions keeping less than half their information (unobservable included)
     T_world_body_icp: np.ndarray  # (4, 4) the measured body pose (NaN when no measurement)
-
-
-class Rows:
-    """An append-only stack of equally shaped rows in one growing array (amortised doubling).
-
-    Keeps per-scan results compact: one contiguous block instead of a list of small arrays.
-    """
-
-    def __init__(self, row_shape: tuple[int, ...] = (), dtype: type = np.float64) -> None:
-        self._a = np.empty((16, *row_shape), dtype=dtype)
-        self._n = 0
-
-    def append(self, row: object) -> None:
-        if self._n == self._a.shape[0]:
-            grown = np.empty((2 * self._n, *self._a.shape[1:]), dtype=self._a.dtype)
-            grown[: self._n] = self._a
-            self._a = grown
-        self._a[self._n] = row
-        self._n += 1
-
-    def __len__(self) -> int:
-        return self._n
-
-    @property
-    def array(self) -> np.ndarray:
-        """The rows so far, ``(n, *row_shape)`` (a view: copy it to keep it)."""
-        return self._a[: self._n]
-
-
-RowsFactory = Callable[..., "Rows"]  # (row_shape, dtype) -> an append-only row store
-
-
-class Columns:
-    """Named row stores (one per column, from ``spec``: name -> (row shape, dtype)), read back
-    as arrays by attribute."""
-
-    def __init__(self, spec: Mapping[str, tuple[tuple[int, ...], type]],
-                 rows: RowsFactory | None = None) -> None:
-        new = rows or Rows
-        self._cols = {k: new(shape, dtype) for k, (shape, dtype) in spec.items()}
-
-    def append_row(self, values: Mapping[str, object]) -> None:
-        """Append one value to each named column."""
-        for k, v in values.items():
-            self._cols[k].append(v)
-
-    def __len__(self) -> int:
-        return len(next(iter(self._cols.values())))
-
-    def __getattr__(self, key: str) -> np.ndarray:
-        cols = self.__dict__.get("_cols", {})
-        if key in cols:
-            return cols[key].array
-        raise AttributeError(key)
 
 
 DIAGNOSTIC_COLUMNS: dict[str, tuple[tuple[int, ...], type]] = {

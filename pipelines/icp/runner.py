@@ -17,10 +17,16 @@ role                   use
                        ``*right*`` -> (ω, µ) with κ1, κ2 (preferred odometry)
 ``odom``               ``nav_msgs/Odometry`` body twist -> (ω, µ)
 ``imu``                gyro -> ω (``use_imu_gyro``)
-``ground_truth``       ``PoseStamped`` / ``TransformStamped`` / ``Odometry``: initial pose and the
-                       ground truth written beside the result
-``tf_static``          the body -> depth-camera extrinsic
+``ground_truth``       any pose message (``formats.poses``): the first one is the initial pose
+                       (the run driver writes the ground truth beside the result)
 ====================== ===================================================================
+
+The body -> depth-camera extrinsic comes from the run's frame tree (``/tf_static`` or ``/tf``,
+filled by the driver) when it links ``body_frame`` to the scan's frame, else from
+``camera_xyz_rpy`` (``camera_extrinsic`` chooses). Inputs that arrive before the run can start
+— before the first ground-truth pose of a log that has one, or a scan before the transform to
+its frame — are held (:class:`~pipelines.common.startup.StartHold`, at most
+:data:`START_WAIT_S` of message time) and replayed in order, so the log is read once.
 """
 
 from __future__ import annotations
@@ -35,18 +41,23 @@ import numpy as np
 
 from formats import records as r
 from formats.decode import depth_to_cloud
-from formats.errors import PipelineError
-from pipelines import lie
+from formats.errors import PipelineError, TopicError, UsageError
+from formats.poses import pose_matrix
+from pipelines.common.frames import FrameTree
+from pipelines.common.rows import RowsFactory
+from pipelines.common.startup import StartHold
 from pipelines.icp.localizer import (
-    FILTERS, Columns, DiagnosticsTable, FilterTrack, IcpLocalizer, IcpRunConfig, Rows, RowsFactory,
-    pose_from_xyz_rpy, prepare_scan, scan_seed,
+    FILTERS, DiagnosticsTable, FilterTrack, IcpLocalizer, IcpRunConfig, pose_from_xyz_rpy,
+    prepare_scan, scan_seed,
 )
 from pipelines.icp.map import IcpMap
 from pipelines.icp.worker import Pending, ScanWorker
+from pipelines.registry import RunContext, RunResult
 
 DEPTH_ROLES = ("depth_points", "depth_image")
 ODOMETRY_ROLES = ("wheel_encoders", "odom")
-OPTIONAL_ROLES = ("camera_info", "wheel_encoders", "odom", "imu", "ground_truth", "tf_static")
+SCAN_ROLES = ("depth_points", "depth_image")
+START_WAIT_S = 5.0  # message time the run waits for its initial pose or a scan's extrinsic
 
 
 def choose_odometry(cfg: IcpRunConfig, available: Iterable[str]) -> str:
@@ -59,48 +70,12 @@ def choose_odometry(cfg: IcpRunConfig, available: Iterable[str]) -> str:
     return next((role for role in ODOMETRY_ROLES if role in available), "none")
 
 
-def pose_matrix(record: Any) -> np.ndarray:
-    """``(4, 4)`` pose of a PoseStamped / TransformStamped / Odometry / PoseWithCovariance record."""
-    if isinstance(record, r.Transform):
-        return lie.pose(lie.quat_to_matrix(record.quat_xyzw), record.translation)
-    return lie.pose(lie.quat_to_matrix(record.quat_xyzw), record.position)
-
-
-class StaticTransforms:
-    """A static TF tree: ``T_parent_child`` per child frame, composed on request."""
-
-    def __init__(self) -> None:
-        self._parent: dict[str, tuple[str, np.ndarray]] = {}
-
-    def add(self, tf: r.TFMessage) -> None:
-        for t in tf.transforms:
-            self._parent[t.child_frame_id] = (t.header.frame_id, pose_matrix(t))
-
-    def lookup(self, target: str, source: str) -> np.ndarray | None:
-        """``T_target_source`` if both frames are on one chain of the tree, else ``None``."""
-        def to_root(frame: str) -> dict[str, np.ndarray]:
-            chain = {frame: np.eye(4)}
-            T = np.eye(4)
-            while frame in self._parent and len(chain) <= len(self._parent) + 1:
-                frame, T_pc = self._parent[frame][0], self._parent[frame][1]
-                T = T_pc @ T  # T_root..child accumulates upwards
-                chain[frame] = T.copy()
-            return chain
-
-        up_s, up_t = to_root(source), to_root(target)
-        common = next((f for f in up_s if f in up_t), None)
-        if common is None:
-            return None
-        return lie.pose_inv(up_t[common]) @ up_s[common]
-
-
 @dataclass
 class IcpRunResult:
     """What a run produced (all in memory: poses at scan rate, diagnostics per scan)."""
 
     tracks: dict[str, FilterTrack]
     diagnostics: DiagnosticsTable
-    ground_truth: r.Trajectory | None
     counts: dict[str, int]
     odometry_source: str
     world_frame: str
@@ -121,13 +96,15 @@ class IcpRun:
 
     Args:
         cfg: run configuration.
-        roles: role -> topic chosen for this log (decides the odometry source).
+        roles: role -> topic chosen for this log (decides the odometry source, and whether to
+            wait for a ground-truth pose or a transform).
         prior_map: the map, or ``None`` to build it from the first scan.
         filters: which filters to run.
-        initial: ``(t_ns, T_world_body)`` to start from (e.g. the first ground-truth pose), or
-            ``None`` for ``cfg.initial_pose_xyz_rpy``.
-        static_tf: the log's static transforms (read before the run).
-        body_frame: the robot body frame of the extrinsic lookup.
+        initial: ``(t_ns, T_world_body)`` to start from; ``None``: the first ``ground_truth``
+            message fed, or ``cfg.initial_pose_xyz_rpy`` when ``roles`` has no ground truth.
+        frames: the log's transforms (filled by the caller as they arrive).
+        world_frame: frame of the poses; ``None``: the first ground-truth message's frame, else
+            ``world``.
         rows: where per-scan results are kept (default in memory; ``scanloc run`` spools them to
             disk so memory stays flat in log length).
 
@@ -136,24 +113,29 @@ class IcpRun:
 
     def __init__(self, cfg: IcpRunConfig, *, roles: Mapping[str, str], prior_map: IcpMap | None,
                  filters: Iterable[str] = FILTERS, initial: tuple[int, np.ndarray] | None = None,
-                 static_tf: StaticTransforms | None = None, body_frame: str = "base_link",
-                 world_frame: str = "world", rows: RowsFactory | None = None) -> None:
+                 frames: FrameTree | None = None, world_frame: str | None = None,
+                 rows: RowsFactory | None = None) -> None:
         self.cfg = cfg
         self.filters = tuple(filters)
         self.prior_map = prior_map
         self.odometry_source = choose_odometry(cfg, roles)
         self.initial = initial
-        self.static_tf = static_tf or StaticTransforms()
-        self.body_frame = body_frame
+        self.frames = frames if frames is not None else FrameTree()
+        self.body_frame = cfg.body_frame
         self.world_frame = world_frame
         self.localizer: IcpLocalizer | None = None
         self.camera_info: r.CameraInfo | None = None
         self.pending_depth: tuple[int, r.DepthImage] | None = None
         self.wheel_idx: tuple[int, int] | None = None
-        self.rows = rows or Rows
-        self.gt = Columns({"t_ns": ((), np.int64), "xyz": ((3,), np.float64),
-                           "quat_xyzw": ((4,), np.float64)}, self.rows)
+        self.rows = rows
         self.notes: list[str] = []
+        self.roles_read = tuple(
+            k for k in roles if k in (*SCAN_ROLES, "camera_info", "ground_truth")
+            or k == self.odometry_source or (k == "imu" and cfg.use_imu_gyro))
+        self._roles = dict(roles)
+        self._tf_in_log = any(k in roles for k in ("tf", "tf_static"))
+        self._hold = StartHold(START_WAIT_S)
+        self._extrinsic: np.ndarray | None = None
         # localizer inputs not yet applied, in order: scans wait for their preparation
         self._queue: deque[tuple[Pending | None, Callable[..., None]]] = deque()
         self._scans_queued = 0
@@ -164,19 +146,92 @@ class IcpRun:
             self.notes.append("no odometry: constant-velocity prediction "
                               f"(sigma_omega {cfg.icp.cv_sigma_omega_radps} rad/s, "
                               f"sigma_mu {cfg.icp.cv_sigma_mu_mps} m/s per step)")
-        if initial is None:
+        if initial is None and "ground_truth" not in roles:
             self.notes.append(f"no ground truth: initial pose {list(cfg.initial_pose_xyz_rpy)} (xyz m, rpy rad)")
 
-    # --- dispatch -----------------------------------------------------------------------------
+    # --- start: hold inputs until the initial pose and the scans' extrinsic are known ---------
     def feed(self, role: str, t_ns: int, record: Any) -> bool:
         """Use one message; returns False if it was not usable (the caller counts it as rejected)."""
         if role == "ground_truth":
-            T = pose_matrix(record)
-            self.gt.append_row({"t_ns": t_ns, "xyz": T[:3, 3], "quat_xyzw": lie.matrix_to_quat(T[:3, :3])})
+            if self.initial is None:
+                self.initial = (t_ns, pose_matrix(record))
+                self.world_frame = self.world_frame or record.header.frame_id or None
+                self._advance()
             return True
-        if role == "tf_static":
-            self.static_tf.add(record)
+        if role not in (*SCAN_ROLES, "camera_info", "imu") and role != self.odometry_source:
+            return False
+        if self._hold or self.localizer is None or (role in SCAN_ROLES and self._extrinsic is None):
+            self._hold.push(role, t_ns, record)
+            self._advance()
             return True
+        return self._dispatch(role, t_ns, record)
+
+    def _advance(self, final: bool = False) -> None:
+        """Apply held inputs, oldest first, as far as the run can go (``final``: the log ended)."""
+        while self._hold:
+            role, t_ns, record = self._hold.peek()
+            if self.localizer is None:
+                if self.initial is None and "ground_truth" in self._roles and not final:
+                    while self._hold.full():  # the pose is late: give up the oldest inputs
+                        self._hold.drop_oldest()
+                    return
+                if self.initial is not None and t_ns < self.initial[0]:
+                    self._hold.drop_oldest()  # before the initial pose: nothing to apply it to
+                    continue
+                self._start(t_ns)
+            if role in SCAN_ROLES and self._extrinsic is None:
+                may_wait = not final and not self._hold.full()
+                if not self._resolve_extrinsic(record.header.frame_id, may_wait):
+                    return
+            self._hold.pop()
+            self._dispatch(role, t_ns, record)
+
+    def _start(self, t_first_ns: int) -> None:
+        if self.initial is not None:
+            t0, T0 = self.initial
+        else:
+            t0, T0 = t_first_ns, pose_from_xyz_rpy(self.cfg.initial_pose_xyz_rpy)
+            if "ground_truth" in self._roles:
+                self.notes.append("no ground-truth pose in the log: initial pose "
+                                  f"{list(self.cfg.initial_pose_xyz_rpy)} (xyz m, rpy rad)")
+        if self.world_frame is None:
+            self.world_frame = "world"
+        self.localizer = IcpLocalizer(
+            self.cfg, T_world_body0=T0, t0_ns=t0, T_body_sensor=np.eye(4),
+            prior_map=self.prior_map, filters=self.filters,
+            have_odometry=self.odometry_source != "none", rows=self.rows)
+
+    def _resolve_extrinsic(self, sensor_frame: str, may_wait: bool) -> bool:
+        """Set ``T_body_sensor`` from the frame tree or ``camera_xyz_rpy``; False to wait for TF."""
+        cfg = self.cfg
+        fallback = f"camera_xyz_rpy {list(cfg.camera_xyz_rpy)} used"
+        T = None
+        if cfg.camera_extrinsic != "config" and sensor_frame:
+            T = self.frames.lookup(self.body_frame, sensor_frame)
+            if T is None and may_wait and self._tf_in_log:
+                return False  # the transform may still come on /tf_static or /tf
+            if T is None and cfg.camera_extrinsic == "tf":
+                raise PipelineError(
+                    f"icp: no transform {self.body_frame} -> {sensor_frame} in the log "
+                    f"(camera_extrinsic=tf): {self.frames.describe(self.body_frame, sensor_frame)}")
+        if T is None:
+            if cfg.camera_extrinsic == "config":
+                self.notes.append(f"extrinsic from the configuration (camera_extrinsic=config): {fallback}")
+            elif not sensor_frame:
+                self.notes.append(f"the scans have no frame_id: {fallback}")
+            elif not self._tf_in_log:
+                self.notes.append(f"no TF in the log: {fallback}")
+            else:
+                self.notes.append(
+                    f"no transform {self.body_frame} -> {sensor_frame} in the log's TF "
+                    f"({self.frames.describe(self.body_frame, sensor_frame)}): {fallback}")
+            T = pose_from_xyz_rpy(cfg.camera_xyz_rpy)
+        self._extrinsic = T
+        assert self.localizer is not None
+        self.localizer.T_body_sensor = T
+        return True
+
+    def _dispatch(self, role: str, t_ns: int, record: Any) -> bool:
         if role == "camera_info":
             self.camera_info = record
             if self.pending_depth is not None:
@@ -195,12 +250,11 @@ class IcpRun:
             return True
         if role == self.odometry_source == "wheel_encoders":
             return self._wheels(t_ns, record)
+        loc = self._loc()
         if role == self.odometry_source == "odom":
-            loc = self._loc(t_ns)
             self._apply(t_ns, lambda: loc.on_odometry(t_ns, record.angular, record.linear))
             return True
         if role == "imu":
-            loc = self._loc(t_ns)
             self._apply(t_ns, lambda: loc.on_gyro(t_ns, record.angular_velocity))
             return True
         return False
@@ -250,31 +304,15 @@ class IcpRun:
             self._worker.close()
             self._worker = None
 
-    def _loc(self, t_ns: int, frame_id: str | None = None) -> IcpLocalizer:
-        if self.localizer is None:
-            T0 = self.initial[1] if self.initial is not None else pose_from_xyz_rpy(self.cfg.initial_pose_xyz_rpy)
-            self.localizer = IcpLocalizer(
-                self.cfg, T_world_body0=T0, t0_ns=t_ns, T_body_sensor=self._extrinsic(frame_id),
-                prior_map=self.prior_map, filters=self.filters,
-                have_odometry=self.odometry_source != "none", rows=self.rows)
+    def _loc(self) -> IcpLocalizer:
+        assert self.localizer is not None  # inputs reach _dispatch only after _start
         return self.localizer
-
-    def _extrinsic(self, sensor_frame: str | None) -> np.ndarray:
-        if sensor_frame:
-            T = self.static_tf.lookup(self.body_frame, sensor_frame)
-            if T is not None:
-                return T
-            self.notes.append(f"no static transform {self.body_frame} -> {sensor_frame}: "
-                              f"camera_xyz_rpy {list(self.cfg.camera_xyz_rpy)} used")
-        else:
-            self.notes.append(f"extrinsic from camera_xyz_rpy {list(self.cfg.camera_xyz_rpy)}")
-        return pose_from_xyz_rpy(self.cfg.camera_xyz_rpy)
 
     def _scan(self, t_ns: int, cloud: r.PointCloud) -> None:
         if not cloud.organized:
             raise PipelineError("icp: unorganized point clouds are not supported; "
                                 "the depth camera must publish organized clouds or depth images")
-        loc = self._loc(t_ns, cloud.header.frame_id)
+        loc = self._loc()
         if self._older_than_accepted(t_ns):
             return
         xyz = cloud.xyz
@@ -294,7 +332,7 @@ class IcpRun:
         i, j = self.wheel_idx
         if js.position.shape[0] <= max(i, j):
             return False
-        loc = self._loc(t_ns)
+        loc = self._loc()
         if self._older_than_accepted(t_ns):
             return False
         left, right = float(js.position[i]), float(js.position[j])
@@ -305,16 +343,83 @@ class IcpRun:
     def result(self) -> IcpRunResult:
         """Apply every queued input, stop the scan worker and gather the outputs."""
         try:
+            self._advance(final=True)
             self._drain()
         finally:
             self.close()
         if self.localizer is None:
             raise PipelineError("icp: the log held no depth scans or odometry to localize with")
-        gt = None
-        if len(self.gt):
-            gt = r.Trajectory(t_ns=self.gt.t_ns, xyz=self.gt.xyz, quat_xyzw=self.gt.quat_xyzw,
-                              frame_id=self.world_frame)
+        counts = dict(self.localizer.counts)
+        if self._hold.dropped:
+            counts["inputs_before_start"] = self._hold.dropped
+            self.notes.append(f"{self._hold.dropped} inputs before the first ground-truth pose "
+                              "(the initial pose) were not used")
         return IcpRunResult(tracks=self.localizer.tracks, diagnostics=self.localizer.diagnostics,
-                            ground_truth=gt, counts=dict(self.localizer.counts),
-                            odometry_source=self.odometry_source, world_frame=self.world_frame,
+                            counts=counts, odometry_source=self.odometry_source,
+                            world_frame=self.world_frame or "world",
                             notes=list(dict.fromkeys(self.notes)))
+
+
+class IcpPipeline:
+    """:class:`IcpRun` behind the run driver's ``Runner`` contract (``pipelines.registry``)."""
+
+    def __init__(self, run: IcpRun, map_note: dict[str, Any]) -> None:
+        self.run = run
+        self.map_note = map_note
+        self.roles_read = run.roles_read
+
+    def feed(self, role: str, t_ns: int, record: Any) -> bool:
+        return self.run.feed(role, t_ns, record)
+
+    def close(self) -> None:
+        self.run.close()
+
+    def result(self) -> RunResult:
+        res = self.run.result()
+        return RunResult(
+            trajectories={name: res.trajectory(name) for name in res.tracks},
+            world_frame=res.world_frame, counts=res.counts, notes=res.notes,
+            manifest={"filters": list(self.run.filters), "odometry_source": res.odometry_source,
+                      "map": self.map_note},
+            data=res)
+
+
+def load_map(ctx: RunContext, cfg: IcpRunConfig) -> tuple[IcpMap | None, dict[str, Any]]:
+    """The prior map (``None`` for ``--map-from-first-scan``) and its manifest note."""
+    from formats.pointcloud_io import read_map
+    from formats.sidefiles import side_file_path
+    from pipelines.icp.preprocess import estimate_normals
+
+    map_path, from_first_scan = ctx.options.get("map_path"), ctx.options.get("map_from_first_scan")
+    if map_path is not None and from_first_scan:
+        raise UsageError("--map and --map-from-first-scan exclude each other")
+    if from_first_scan:
+        return None, {"source": "first scan"}
+    if map_path is None:
+        beside = side_file_path(ctx.log_path, ".map.ply")
+        if not beside.exists():
+            raise UsageError(f"{ctx.log_path}: no map given: pass --map MAP.ply|MAP.pcd or "
+                             f"--map-from-first-scan (looked for {beside.name} beside the log)")
+        map_path = beside
+    points, normals = read_map(map_path)
+    if normals is None:
+        normals = estimate_normals(points, radius_m=4 * cfg.icp.map_voxel_m)
+    m = IcpMap.from_points(points, normals, cfg.icp.map_voxel_m)
+    return m, {"source": str(map_path), "points_in_file": int(points.shape[0]), "points_used": len(m)}
+
+
+def make_runner(ctx: RunContext) -> IcpPipeline:
+    """The ICP runner of ``scanloc run --pipeline icp``: checks the roles, loads the map."""
+    roles = dict(ctx.roles)
+    if "depth_points" in roles and "depth_image" in roles and "depth_image" not in ctx.overrides:
+        del roles["depth_image"]  # both present: the organized cloud is used
+    if "depth_image" in roles and "camera_info" not in roles:
+        raise TopicError(f"{ctx.log_path}: depth image {roles['depth_image']} has no CameraInfo "
+                         "topic; use --topic camera_info=/name")
+    cfg: IcpRunConfig = ctx.cfg
+    prior_map, map_note = load_map(ctx, cfg)
+    name = ctx.options.get("filter_name") or "both"
+    filters = FILTERS if name == "both" else (name,)
+    run = IcpRun(cfg, roles=roles, prior_map=prior_map, filters=filters, frames=ctx.frames,
+                 rows=ctx.rows)
+    return IcpPipeline(run, map_note)

@@ -3,7 +3,7 @@ from __future__ import annotations
 import numpy as np
 
 from formats.spool import BUFFER_ROWS, Spool
-from pipelines.icp.localizer import Rows
+from pipelines.common.rows import Rows
 
 
 def test_spooled_rows_equal_in_memory_rows_and_leave_nothing_behind(tmp_path):

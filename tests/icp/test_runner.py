@@ -1,4 +1,4 @@
-"""``pipelines.icp.runner``: static transforms, odometry choice, record poses, message dispatch."""
+"""``pipelines.icp.runner``: odometry choice, message dispatch, the start (initial pose, extrinsic)."""
 
 from __future__ import annotations
 
@@ -12,7 +12,9 @@ from formats import records as r
 from formats.errors import PipelineError
 from pipelines.icp.localizer import IcpRunConfig
 from pipelines.icp.map import IcpMap
-from pipelines.icp.runner import IcpRun, StaticTransforms, choose_odometry, pose_matrix
+from formats.poses import pose_matrix
+from pipelines.common.frames import FrameTree
+from pipelines.icp.runner import IcpRun, choose_odometry
 from pipelines.simulation import indoor
 
 
@@ -28,71 +30,6 @@ def _random_pose(rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.n
 
 def _tf(parent: str, child: str, t: np.ndarray, q: np.ndarray) -> r.Transform:
     return r.Transform(r.Header(5, parent), child, t, q)
-
-
-# --- StaticTransforms --------------------------------------------------------------------------
-
-
-@pytest.fixture
-def tree() -> tuple[StaticTransforms, dict[str, np.ndarray]]:
-    """base_link -> mount -> camera -> optical (3 levels) plus a sibling base_link -> laser.
-
-    Added in two messages, children before parents, to show the order does not matter.
-    """
-    rng = np.random.default_rng(11)
-    edges = [("camera", "optical"), ("mount", "camera"), ("base_link", "mount"),
-             ("base_link", "laser")]
-    T: dict[str, np.ndarray] = {}
-    msgs = []
-    for parent, child in edges:
-        T[child], t, q = _random_pose(rng)
-        msgs.append(_tf(parent, child, t, q))
-    tf = StaticTransforms()
-    tf.add(r.TFMessage(tuple(msgs[:2])))
-    tf.add(r.TFMessage(tuple(msgs[2:])))
-    return tf, T
-
-
-def test_lookup_down_a_three_level_chain(tree) -> None:
-    tf, T = tree
-    expected = T["mount"] @ T["camera"] @ T["optical"]  # T_base_optical
-    np.testing.assert_allclose(tf.lookup("base_link", "optical"), expected, atol=1e-12)
-    np.testing.assert_allclose(tf.lookup("mount", "optical"), T["camera"] @ T["optical"], atol=1e-12)
-    np.testing.assert_allclose(tf.lookup("camera", "optical"), T["optical"], atol=1e-12)
-
-
-def test_lookup_up_the_chain_is_the_inverse(tree) -> None:
-    tf, T = tree
-    T_base_optical = T["mount"] @ T["camera"] @ T["optical"]
-    np.testing.assert_allclose(tf.lookup("optical", "base_link"), np.linalg.inv(T_base_optical),
-                               atol=1e-12)
-    np.testing.assert_allclose(tf.lookup("optical", "mount"),
-                               np.linalg.inv(T["camera"] @ T["optical"]), atol=1e-12)
-
-
-def test_lookup_across_branches_and_identity(tree) -> None:
-    tf, T = tree
-    T_base_optical = T["mount"] @ T["camera"] @ T["optical"]
-    expected = np.linalg.inv(T["laser"]) @ T_base_optical  # T_laser_optical
-    np.testing.assert_allclose(tf.lookup("laser", "optical"), expected, atol=1e-12)
-    np.testing.assert_allclose(tf.lookup("optical", "optical"), np.eye(4), atol=0)
-    np.testing.assert_allclose(tf.lookup("base_link", "base_link"), np.eye(4), atol=0)
-
-
-def test_lookup_of_unconnected_frames_is_none(tree) -> None:
-    tf, _ = tree
-    assert tf.lookup("base_link", "gps") is None
-    assert tf.lookup("world", "optical") is None
-    assert StaticTransforms().lookup("a", "b") is None
-
-
-def test_a_republished_transform_replaces_the_old_one(tree) -> None:
-    tf, T = tree
-    T_new, t, q = _random_pose(np.random.default_rng(3))
-    tf.add(r.TFMessage((_tf("camera", "optical", t, q),)))
-    np.testing.assert_allclose(tf.lookup("camera", "optical"), T_new, atol=1e-12)
-    np.testing.assert_allclose(tf.lookup("base_link", "optical"),
-                               T["mount"] @ T["camera"] @ T_new, atol=1e-12)
 
 
 # --- choose_odometry ---------------------------------------------------------------------------
@@ -124,24 +61,6 @@ def test_an_explicit_source_missing_from_the_log_is_an_error(asked: str) -> None
         choose_odometry(IcpRunConfig(odometry=asked), {"imu", "depth_image"})
 
 
-# --- pose_matrix -------------------------------------------------------------------------------
-
-
-def test_pose_matrix_of_every_pose_record() -> None:
-    rng = np.random.default_rng(5)
-    T, t, q = _random_pose(rng)
-    h = r.Header(7, "world")
-    cov = np.eye(6)
-    records = [
-        r.Pose(h, t, q),
-        r.Transform(h, "base_link", t, q),
-        r.Odometry(h, "base_link", t, q, cov, np.ones(3), np.ones(3), cov),
-        r.PoseWithCovariance(h, t, q, cov),
-    ]
-    for rec in records:
-        np.testing.assert_allclose(pose_matrix(rec), T, atol=1e-12, err_msg=type(rec).__name__)
-
-
 # --- IcpRun dispatch on simulated messages -----------------------------------------------------
 
 
@@ -162,15 +81,13 @@ ROLE_OF = {"/camera/depth/image_raw": "depth_image", "/camera/depth/camera_info"
 def _drive(messages: list[tuple[str, int, object]], prior_map: IcpMap | None, filters=("iekf",),
            cfg: IcpRunConfig | None = None) -> IcpRun:
     roles = {role: topic for topic, role in ROLE_OF.items()}
-    tf = StaticTransforms()
-    for topic, _, rec in messages:
-        if topic == "/tf_static":
-            tf.add(rec)
-    first_gt = next((t, rec) for topic, t, rec in messages if topic == "/mocap/pose")
+    tf = FrameTree()
     run = IcpRun(cfg or IcpRunConfig(), roles=roles, prior_map=prior_map, filters=filters,
-                 initial=(first_gt[0], pose_matrix(first_gt[1])), static_tf=tf)
+                 frames=tf)
     for topic, t_ns, rec in messages:
-        if topic != "/tf_static" and ROLE_OF[topic] != "odom":
+        if topic == "/tf_static":
+            tf.add(rec, static=True)  # as the run driver does
+        elif ROLE_OF[topic] != "odom":
             assert run.feed(ROLE_OF[topic], t_ns, rec)
     return run
 
@@ -188,8 +105,6 @@ def test_depth_image_before_or_after_its_camera_info_gives_the_same_track(line_s
     np.testing.assert_array_equal(ta.t_ns, tb.t_ns)
     np.testing.assert_array_equal(ta.xyz, tb.xyz)
     np.testing.assert_array_equal(ta.cov, tb.cov)
-    assert a.ground_truth is not None
-    assert len(a.ground_truth) == sum(topic == "/mocap/pose" for topic, _, _ in messages)
 
 
 @pytest.mark.parametrize("prior", [True, False])

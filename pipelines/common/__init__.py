@@ -1,0 +1,1 @@
+"""What every pipeline uses: frame tree, row stores, pose records."""
