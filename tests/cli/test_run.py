@@ -586,3 +586,48 @@ def test_imu_gyro_replaces_the_odometry_yaw_rate(short_sim, short_dir: Path, tmp
     traj = {k: read_tum(tmp_path / k / "trajectory_iekf.tum").xyz for k in ("good", "bad", "off", "none")}
     assert np.abs(traj["bad"] - traj["good"]).max() > 1e-3  # a biased gyro changes the result
     np.testing.assert_array_equal(traj["off"], traj["none"])  # use_imu_gyro=false ignores it
+
+
+def test_nan_in_tf_static_is_a_data_error_not_a_silent_fallback(short_sim, short_dir: Path,
+                                                                  tmp_path: Path) -> None:
+    from formats import records as r
+
+    def poisoned(rec: Any) -> Any:
+        t = rec.transforms[0]
+        return r.TFMessage((r.Transform(t.header, t.child_frame_id,
+                                        np.array([np.nan, 0.0, 0.3]), t.quat_xyzw),))
+
+    log = write_log(tmp_path / "nan_tf.mcap", [
+        (topic, t, poisoned(rec) if topic == "/tf_static" else rec) for topic, t, rec in short_sim[0]])
+    base = ["run", log, "--pipeline", "icp", "--filter", "iekf", "--no-plots",
+            "--map", short_dir / "map.ply"]
+    line = one_line_error(scanloc(*base, "--out", tmp_path / "o"), 3, "topic /tf_static message #0")
+    assert "nan" in line.lower()
+    m = run_ok(log, tmp_path / "skip", "--skip-bad", "--filter", "iekf", "--no-plots",
+               "--map", short_dir / "map.ply")
+    assert m["topics"]["/tf_static"]["bad"] == 1 and m["topics"]["/tf_static"]["used"] == 0
+    assert any("no transform base_link -> camera_depth_optical_frame" in n for n in m["notes"])
+
+
+SAMPLE = Path(__file__).resolve().parents[2] / "sample_logs"
+GOLDEN = Path(__file__).resolve().parents[1] / "golden"
+
+
+def test_sample_log_trajectories_equal_the_golden_files(tmp_path: Path) -> None:
+    """The ICP trajectories on ``sample_logs/kinect-line.mcap`` are the ones the pipeline wrote
+    before the shared run driver (``tests/golden/``): byte for byte when the numeric libraries
+    are those that wrote the golden files, else to 1e-9."""
+    import importlib.metadata as md
+
+    out = tmp_path / "o"
+    run_ok(SAMPLE / "kinect-line.mcap", out, "--no-plots")
+    versions = json.loads((GOLDEN / "versions.json").read_text())
+    same_libs = all(md.version(k) == v for k, v in versions.items())
+    for name in ("iekf", "mekf"):
+        golden = GOLDEN / "kinect-line" / f"trajectory_{name}.tum"
+        if same_libs:
+            assert (out / golden.name).read_bytes() == golden.read_bytes()
+        a, b = read_tum(out / golden.name), read_tum(golden)
+        np.testing.assert_array_equal(a.t_ns, b.t_ns)
+        np.testing.assert_allclose(a.xyz, b.xyz, atol=1e-9)
+        np.testing.assert_allclose(a.quat_xyzw, b.quat_xyzw, atol=1e-9)

@@ -172,3 +172,74 @@ def test_degenerate_scans_are_counted_once_per_scan_whatever_the_prealignment() 
     for c in counts.values():  # the corridor is degenerate along its axis in every scan
         assert c["scans_used"] > 0 and c["scans_degenerate"] == c["scans"]
     assert counts["shared"]["scans_degenerate"] == counts["per_filter"]["scans_degenerate"]
+
+
+# --- the start: initial pose and extrinsic from messages that may come late --------------------
+
+
+def _tf_extrinsic(messages) -> np.ndarray:
+    tf = FrameTree()
+    tf.add(next(rec for topic, _, rec in messages if topic == "/tf_static"))
+    T = tf.lookup("base_link", "camera_depth_optical_frame")
+    assert T is not None
+    return T
+
+
+def _tracks_equal(a, b) -> None:
+    ta, tb = a.trajectory("iekf"), b.trajectory("iekf")
+    np.testing.assert_array_equal(ta.t_ns, tb.t_ns)
+    np.testing.assert_array_equal(ta.xyz, tb.xyz)
+    np.testing.assert_array_equal(ta.cov, tb.cov)
+
+
+def test_odometry_before_the_first_depth_frame_keeps_the_tf_extrinsic(line_sim) -> None:
+    """Depth #0 and its CameraInfo dropped: odometry now starts the run, yet the extrinsic is
+    the /tf_static one, taken at the first scan (it used to fall back to camera_xyz_rpy)."""
+    messages, prior_map = line_sim
+    first_depth = next(t for topic, t, _ in messages if topic == "/camera/depth/image_raw")
+    dropped = [m for m in messages if not (m[0].startswith("/camera/depth") and m[1] == first_depth)]
+    run = _drive(dropped, prior_map)
+    res = run.result()
+    np.testing.assert_allclose(run.localizer.T_body_sensor, _tf_extrinsic(messages), atol=1e-12)
+    assert res.notes == [] and res.counts["scans"] == sum(
+        topic == "/camera/depth/image_raw" for topic, _, _ in dropped)
+
+
+def test_a_late_static_transform_is_waited_for(line_sim) -> None:
+    """/tf_static arriving 0.5 s into the log: the inputs before it are held and replayed, so the
+    result equals the run that had it first."""
+    messages, prior_map = line_sim
+    tf_msg = next(m for m in messages if m[0] == "/tf_static")
+    rest = [m for m in messages if m[0] != "/tf_static"]
+    late = rest[: len(rest) // 2] + [tf_msg] + rest[len(rest) // 2:]
+    a, b = _drive(messages, prior_map).result(), _drive(late, prior_map).result()
+    assert b.notes == []
+    _tracks_equal(a, b)
+
+
+def test_a_transform_that_never_comes_falls_back_with_a_note_or_fails(line_sim) -> None:
+    messages, prior_map = line_sim
+    no_tf = [m for m in messages if m[0] != "/tf_static"]
+    res = _drive(no_tf, prior_map).result()  # the log has a /tf_static role but no transform
+    assert any("no transform base_link -> camera_depth_optical_frame in the log's TF" in n
+               and "camera_xyz_rpy" in n for n in res.notes)
+    with pytest.raises(PipelineError, match="camera_extrinsic=tf"):
+        _drive(no_tf, prior_map, cfg=IcpRunConfig(camera_extrinsic="tf")).result()
+    run = _drive(messages, prior_map, cfg=IcpRunConfig(camera_extrinsic="config",
+                                                       camera_xyz_rpy=(0.1, 0, 0, 0, 0, 0)))
+    res = run.result()
+    np.testing.assert_allclose(run.localizer.T_body_sensor[:3, 3], [0.1, 0, 0])
+    assert any("camera_extrinsic=config" in n for n in res.notes)
+
+
+def test_inputs_before_the_first_ground_truth_pose_are_not_used(line_sim) -> None:
+    messages, prior_map = line_sim
+    t_first = messages[0][1]
+    t_gt = t_first + 300_000_000  # mocap starts 0.3 s late
+    late_gt = [m for m in messages if m[0] != "/mocap/pose" or m[1] >= t_gt]
+    res = _drive(late_gt, prior_map).result()
+    traj = res.trajectory("iekf")
+    assert traj.t_ns[0] >= t_gt and res.counts["inputs_before_start"] > 0
+    assert any("before the first ground-truth pose" in n for n in res.notes)
+    gt0 = next(rec for topic, t, rec in late_gt if topic == "/mocap/pose")
+    assert np.linalg.norm(traj.xyz[0] - gt0.position) < 0.02  # started at the late pose
