@@ -1,6 +1,6 @@
 """WGS-84 geodesy: geodetic <-> ECEF <-> local east-north-up (ENU) tangent plane.
 
-The local frame ``G`` of seed 001 (Berrabah et al. 2011, section 2) is a plane tangent
+The local frame ``G`` of Berrabah et al. 2011 (section 2) is a plane tangent
 to the ellipsoid at an origin with known geodetic coordinates: X east, Y north, Z up.
 Everything here is pure, vectorised numpy; angles are degrees at the API, metres
 everywhere else. Arrays broadcast: scalars give scalars (0-d), ``(N,)`` inputs give
@@ -41,7 +41,7 @@ def geodetic_to_ecef(lat_deg: ArrayLike, lon_deg: ArrayLike, alt_m: ArrayLike) -
     lon = np.radians(lon_deg)
     h = np.asarray(alt_m, dtype=float)
     n = prime_vertical_radius_m(lat_deg)
-    # eq. 1 (seed 001)
+    # Berrabah et al. 2011, eq. 1
     x = (n + h) * np.cos(lat) * np.cos(lon)
     y = (n + h) * np.cos(lat) * np.sin(lon)
     z = (n * (1.0 - WGS84_E2) + h) * np.sin(lat)
@@ -72,7 +72,7 @@ def ecef_to_geodetic(xyz_ecef_m: ArrayLike) -> tuple[np.ndarray, np.ndarray, np.
 
 
 def rotation_enu_ecef(lat0_deg: float, lon0_deg: float) -> np.ndarray:
-    """``(3, 3)`` rotation taking ECEF vectors to ENU at the origin (eq. 2 of seed 001)."""
+    """``(3, 3)`` rotation taking ECEF vectors to ENU at the origin (Berrabah et al. 2011, eq. 2)."""
     la, lo = np.radians(lat0_deg), np.radians(lon0_deg)
     sla, cla, slo, clo = np.sin(la), np.cos(la), np.sin(lo), np.cos(lo)
     return np.array([
@@ -116,7 +116,7 @@ class LocalTangentPlane:
         return geodetic_to_ecef(self.lat0_deg, self.lon0_deg, self.alt0_m)
 
     def ecef_to_enu(self, xyz_ecef_m: ArrayLike) -> np.ndarray:
-        """ECEF ``(..., 3)`` to ENU ``(..., 3)`` metres (eq. 2 of seed 001)."""
+        """ECEF ``(..., 3)`` to ENU ``(..., 3)`` metres (Berrabah et al. 2011, eq. 2)."""
         d = np.asarray(xyz_ecef_m, dtype=float) - self.origin_ecef_m
         return d @ self.R_enu_ecef.T
 

@@ -121,7 +121,7 @@ def _wheels(drive: DiffDrive, enc: EncoderModel, stamps: np.ndarray,
     t_s = _seconds(stamps)
     counts = enc.counts(drive, t_s, rng)
     pose, v, w = dead_reckon(counts, t_s, enc.counts_per_m, drive.track_width_m)
-    # twist covariance as seed 000 models odometry noise: sigma_mux = 0.01 m/s,
+    # twist covariance as Barczyk et al. 2015 models odometry noise: sigma_mux = 0.01 m/s,
     # sigma_omegaz = 0.02 rad/s, off-axis variances 0.1x the on-axis ones
     twist_var = np.array([1.0, 0.1, 0.1, 0.1, 0.1, 1.0]) * np.repeat([0.01**2, 0.02**2], 3)
     twist_cov = np.diag(twist_var)
@@ -286,7 +286,7 @@ LINE = register(Scenario(
     f"{_ROOM}\nTrajectory (14 s): still 1 s at (0, 0.5) facing +x, 1.8 m straight at 0.15 m/s "
     "towards the far wall (both wheels 0.15 m/s), still 1 s.\n"
     f"{_SENSORS}\nTests: scan matching against the map on a linear trajectory, where IEKF and "
-    "MEKF should agree (seed 000, first experiment).",
+    "MEKF should agree (Barczyk et al. 2015, first experiment).",
     14.0, make_line))
 
 CIRCLE = register(Scenario(
@@ -295,7 +295,7 @@ CIRCLE = register(Scenario(
     "counter-clockwise circles of radius 0.75 m about (1.5, 1.15), 16.5 s each (constant wheel "
     "speeds left {:.4f}, right {:.4f} m/s), still 1 s.\n".format(*circle_wheel_speeds()) +
     f"{_SENSORS}\nTests: a nonlinear trajectory where the IEKF should beat the MEKF "
-    "(seed 000, second experiment).",
+    "(Barczyk et al. 2015, second experiment).",
     35.0, make_circle))
 
 CORRIDOR = register(Scenario(

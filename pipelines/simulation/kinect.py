@@ -27,7 +27,7 @@ from pipelines.simulation.world import World
 
 @dataclass(frozen=True)
 class KinectModel:
-    """Parameters of the depth camera (defaults: Kinect v1 as in seed 000 and its ref. [21]).
+    """Parameters of the depth camera (defaults: Kinect v1 as in Barczyk et al. 2015 and its ref. [21]).
 
     Attributes:
         width_px / height_px: image size; the field of view is kept for any size.

@@ -1,10 +1,10 @@
-"""Scenario ``laser-lines``: the scanning triangulation laser of seed 002 on a rotating head.
+"""Scenario ``laser-lines``: the scanning triangulation laser of Pears 2000 on a rotating head.
 
 World: a horizontal scan plane (world x, y; z up) with walls, two boxes and a ridge (a
 convex corner pointing at the vehicle), all vertical, so the scene is a set of 2-D line
-segments. The vehicle drives piecewise-constant V_R and theta_dot_R (seed 002, eq. 2-4).
+segments. The vehicle drives piecewise-constant V_R and theta_dot_R (Pears 2000, eq. 2-4).
 
-Sensor (seed 002, Table A.1): 256 samples a scan at 2560 samples/s (0.1 s of sampling in
+Sensor (Pears 2000, Table A.1): 256 samples a scan at 2560 samples/s (0.1 s of sampling in
 each 1/9.8 s scan period), 40 deg field of view, 0.4-2.5 m. Its head turns about the
 vertical axis, sweeping -90..+90 deg as a triangle wave. Frames (ROS): ``base_link``
 -> ``sensor_mount`` (static, at ``(l, 0, h)``) -> ``sensor_head`` (revolute about z by the
@@ -46,7 +46,7 @@ from pipelines.simulation.kinematics import DiffDrive, Segment
 
 @dataclass(frozen=True)
 class LaserSpec:
-    """The triangulation range sensor of seed 002 (Table A.1) and its noise/intensity law.
+    """The triangulation range sensor of Pears 2000 (Table A.1) and its noise/intensity law.
 
     Attributes:
         n_samples: range samples per scan.
@@ -104,7 +104,7 @@ class SensorMount:
         head_x_m: l, the head's rotation axis ahead of ``base_link`` (paper: sensor at (0, l)).
         head_height_m: height of the scan plane above the ground.
         laser_in_head_m: ``(x, y)`` of the projection centre O_p in the ``sensor_head`` frame.
-        head_amplitude_rad: sweep half-range (seed 002: +-90 deg).
+        head_amplitude_rad: sweep half-range (Pears 2000: +-90 deg).
         head_rate_rads: constant sweep speed; the direction reverses at +-amplitude.
         joint_rate_hz: rate of ``/sensor_head/joint_states``.
     """

@@ -1,4 +1,4 @@
-"""Scenario ``outdoor-gps``: a smooth closed loop driven twice at a real place (seed 001).
+"""Scenario ``outdoor-gps``: a smooth closed loop driven twice at a real place (Berrabah et al. 2011).
 
 World: the ENU frame ``world`` (X east, Y north, Z up) tangent to WGS-84 at the robot's
 initial position, by default 50.8466 N, 4.3528 E, 60 m (Brussels). Textured landmark

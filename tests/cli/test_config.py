@@ -13,7 +13,7 @@ from click.testing import CliRunner
 
 from scanloc_cli.main import cli
 
-# The paper's ICP settings (seed 000, issue 4): 3000 pairs, normal-space sampling,
+# The paper's ICP settings (Barczyk et al. 2015, issue 4): 3000 pairs, normal-space sampling,
 # 0.25 m / 45° rejection, 25 fixed iterations (no convergence stop), eq. 14 covariance.
 PAPER = {"icp.n_pairs": 3000, "icp.sampling": "normal_space", "icp.reject_distance_m": 0.25,
          "icp.reject_normal_angle_deg": 45.0, "icp.max_iterations": 25,

@@ -104,7 +104,7 @@ def test_measurement_model_eq20_reproduces_the_ranges(clean) -> None:  # type: i
 
 def test_noise_law_follows_the_repeatability_table() -> None:
     spec = LaserSpec()
-    table = {0.5: 0.1e-2, 1.0: 0.4e-2, 1.5: 2.4e-2, 2.0: 7.6e-2}  # 3 sigma, seed 002 Table A.1
+    table = {0.5: 0.1e-2, 1.0: 0.4e-2, 1.5: 2.4e-2, 2.0: 7.6e-2}  # 3 sigma, Pears 2000 Table A.1
     for r, three_sigma in table.items():
         assert float(spec.range_sigma_m(r)) == pytest.approx(three_sigma / 3, rel=0.25)
     r = np.linspace(0.4, 2.5, 200)
