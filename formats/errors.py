@@ -12,6 +12,7 @@ code meaning
 3    data error: a log or file that is corrupt, truncated, or holds bad values
 4    an evaluation bound given with ``--fail-above`` was violated
 130  interrupted (Ctrl-C)
+143  terminated (SIGTERM)
 ==== =====================================================================
 """
 

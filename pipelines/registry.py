@@ -166,6 +166,12 @@ class RunResult:
         notes: what a user should know about the run (manifest ``notes`` and the terminal).
         manifest: further manifest keys of this pipeline.
         data: anything the pipeline's writer needs.
+        degraded: why the result should not be trusted as it is, though the run finished (e.g.
+            most scans unusable, a fallback used where the log had data): manifest ``status``
+            ``degraded``, a warning on the terminal, exit 0.
+        failed: why the result is no result (e.g. no scan was usable): the outputs are written
+            for inspection with ``status`` ``degraded``, then the run ends with this message and
+            exit 3.
     """
 
     trajectories: dict[str, Trajectory]
@@ -174,6 +180,8 @@ class RunResult:
     notes: list[str] = field(default_factory=list)
     manifest: dict[str, Any] = field(default_factory=dict)
     data: Any = None
+    degraded: list[str] = field(default_factory=list)
+    failed: str | None = None
 
 
 class Runner(Protocol):

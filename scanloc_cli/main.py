@@ -8,7 +8,9 @@ from __future__ import annotations
 
 import importlib
 import logging
+import signal
 import sys
+import threading
 import traceback
 from typing import Any
 
@@ -32,6 +34,15 @@ def _available() -> list[str]:
             if importlib.util.find_spec(target.split(":")[0]) is not None]
 
 
+class Terminated(KeyboardInterrupt):
+    """SIGTERM (what CI systems and ``timeout`` send), handled like Ctrl-C: partial results are
+    written, worker processes stopped, temporary files removed; exit 143."""
+
+
+def _on_sigterm(signum: int, frame: Any) -> None:
+    raise Terminated()
+
+
 class LazyGroup(click.Group):
     def list_commands(self, ctx: click.Context) -> list[str]:
         return sorted(_available())
@@ -44,6 +55,8 @@ class LazyGroup(click.Group):
 
     def invoke(self, ctx: click.Context) -> Any:
         debug = bool(ctx.params.get("debug"))
+        main = threading.current_thread() is threading.main_thread()  # signals: main thread only
+        previous = signal.signal(signal.SIGTERM, _on_sigterm) if main else None
         try:
             return super().invoke(ctx)
         except ScanlocError as err:
@@ -51,11 +64,12 @@ class LazyGroup(click.Group):
                 raise
             click.echo(f"scanloc: error: {err}", err=True)
             ctx.exit(err.exit_code)
-        except KeyboardInterrupt:
+        except KeyboardInterrupt as err:
             if debug:  # click would turn a re-raised interrupt into "Aborted!" and exit 1
                 traceback.print_exc()
-            click.echo("scanloc: interrupted", err=True)
-            ctx.exit(130)
+            terminated = isinstance(err, Terminated)
+            click.echo(f"scanloc: {'terminated' if terminated else 'interrupted'}", err=True)
+            ctx.exit(143 if terminated else 130)
         except click.UsageError as err:  # bad option or argument: one line, exit 2
             if debug:
                 raise
@@ -72,6 +86,9 @@ class LazyGroup(click.Group):
                 err=True,
             )
             ctx.exit(1)
+        finally:
+            if main:
+                signal.signal(signal.SIGTERM, previous)
 
 
 @click.group(cls=LazyGroup, context_settings={"help_option_names": ["-h", "--help"]})
@@ -89,7 +106,8 @@ def cli(ctx: click.Context, debug: bool, quiet: bool) -> None:
       2    usage error (bad option, missing path, unknown format, bad config)
       3    data error (corrupt or truncated log, bad values, unusable input)
       4    an `eval --fail-above` bound was violated
-      130  interrupted
+      130  interrupted (Ctrl-C)
+      143  terminated (SIGTERM); partial results are written as for Ctrl-C
     """
     ctx.ensure_object(dict)
     ctx.obj["debug"] = debug

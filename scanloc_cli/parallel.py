@@ -32,7 +32,7 @@ def run_jobs(jobs: Sequence[Job]) -> list[Path]:
         return [p for job in jobs for p in job()]
     ctx = multiprocessing.get_context("fork")
     recv, send = ctx.Pipe(duplex=False)
-    child = ctx.Process(target=_child, args=(jobs[0], send), daemon=True)
+    child = ctx.Process(target=_child, args=(jobs[0], send, os.getpid()), daemon=True)
     child.start()
     send.close()
     try:
@@ -52,7 +52,10 @@ def run_jobs(jobs: Sequence[Job]) -> list[Path]:
     return [Path(p) for p in payload] + rest
 
 
-def _child(job: Job, send: "multiprocessing.connection.Connection") -> None:
+def _child(job: Job, send: "multiprocessing.connection.Connection", parent_pid: int) -> None:
+    from pipelines.common.procs import become_worker
+
+    become_worker(parent_pid)
     try:
         send.send(("ok", [str(p) for p in job()]))
     except BaseException as exc:  # noqa: BLE001 - reported to the parent, which raises it

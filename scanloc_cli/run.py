@@ -104,16 +104,20 @@ class RunCommand(click.Command):
 @click.option("--config", "config_file", type=click.Path(exists=True, dir_okay=False, path_type=Path),
               help="TOML/YAML/JSON file of parameters (see `scanloc config show PIPELINE`).")
 @click.option("--preset", default="default", show_default=True,
-              help="Parameter set to start from (icp: default or paper).")
+              help="Parameter set to start from (each pipeline's presets: `scanloc pipelines`).")
 @click.option("--set", "sets", multiple=True, metavar="KEY=VALUE",
-              help="Override one parameter, e.g. --set icp.delta_m=0.02 (repeatable).")
+              help="Override one parameter, e.g. --set seed=3 (repeatable; keys: `scanloc config "
+                   "show PIPELINE`).")
 @click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False, path_type=Path),
               help="Output folder (created if missing).")
 @click.option("--no-plots", is_flag=True, help="Skip the figures.")
 @click.option("--plot-pdf", is_flag=True, help="Write each figure as PDF too (PNG only by default).")
+@click.option("--force", is_flag=True,
+              help="Replace a non-empty --out that is not an earlier scanloc run (an earlier "
+                   "run's folder is always replaced as a whole).")
 @log_options
 def run(log_path: Path, pipeline: str, config_file: Path | None, preset: str,
-        sets: tuple[str, ...], out_dir: Path, no_plots: bool, plot_pdf: bool,
+        sets: tuple[str, ...], out_dir: Path, no_plots: bool, plot_pdf: bool, force: bool,
         **params: Any) -> None:
     """Run --pipeline on LOG_PATH (MCAP, ROS 1 bag, ROS 2 bag folder) and write --out.
 
@@ -128,9 +132,11 @@ def run(log_path: Path, pipeline: str, config_file: Path | None, preset: str,
     started_utc = datetime.now(timezone.utc).isoformat(timespec="seconds")
     cfg = resolve_config(pipeline, config_file, sets, preset)
     created_by = "scanloc " + " ".join(shlex.quote(a) for a in sys.argv[1:]) if sys.argv else None
+    inputs = tuple(v for v in (config_file, *options.values()) if isinstance(v, Path))
     outcome = run_pipeline(spec, log_path, cfg, options, open_log_kwargs(params), out_dir,
                            plots=() if no_plots else (("png", "pdf") if plot_pdf else ("png",)),
-                           started=started, started_utc=started_utc, created_by=created_by)
+                           started=started, started_utc=started_utc, created_by=created_by,
+                           force=force, inputs=inputs)
     for name, n in outcome.items():
         click.echo(f"{name}: {n} poses -> {out_dir / f'trajectory_{name}.tum'}", err=True)
 
@@ -155,16 +161,20 @@ def _own_options(spec: registry.PipelineSpec, params: dict[str, Any]) -> dict[st
 
 def run_pipeline(spec: registry.PipelineSpec, log_path: Path, cfg: Any, options: dict[str, Any],
                  log_kwargs: dict[str, Any], out_dir: Path, *, plots: tuple[str, ...],
-                 started: float, started_utc: str, created_by: str | None) -> dict[str, int]:
+                 started: float, started_utc: str, created_by: str | None,
+                 force: bool = False, inputs: tuple[Path, ...] = ()) -> dict[str, int]:
     """Open the log once, feed the pipeline, write every output; returns poses per estimate.
 
-    Raises the error that stopped the run (after writing a partial result when anything was
-    computed).
+    The outputs are written into a staging folder that replaces ``out_dir`` as a whole at the
+    end (``formats.outdir``). Raises the error that stopped the run, after writing a partial
+    result when anything was computed.
     """
     from formats.logreader import open_log
+    from formats.outdir import OutputFolder
     from formats.spool import Spool
     from pipelines.common.frames import FrameTree
 
+    outdir = OutputFolder(out_dir, (log_path, *inputs), force=force)
     with open_log(log_path, **log_kwargs) as log:
         roles = log.resolve_roles(required=[], optional=spec.roles)
         for need in spec.requires:
@@ -173,54 +183,65 @@ def run_pipeline(spec: registry.PipelineSpec, log_path: Path, cfg: Any, options:
                                  f"use --topic {need.roles[0]}=/name")
         count = {t.name: t.count for t in log.topics}
         frames = FrameTree()
-        # per-input results go to disk inside out_dir, created with the first stored row
-        with Spool(out_dir) as spool, contextlib.ExitStack() as cleanup:
-            ctx = registry.RunContext(
-                log_path=log_path, cfg=cfg, roles=dict(roles),
-                overrides=dict(log_kwargs["topic_overrides"]),
-                role_counts={k: count.get(v, 0) for k, v in roles.items()},
-                options=options, frames=frames, rows=spool)
-            runner = spec.make_runner(ctx)  # checks its inputs: nothing is written before this
-            cleanup.callback(runner.close)  # stops worker processes on every way out
-            wanted = set(runner.roles_read) | set(registry.FRAME_ROLES) | {"ground_truth"}
-            read = {k: v for k, v in roles.items() if k in wanted}
-            gt = GroundTruth(spool)
-            out_dir.mkdir(parents=True, exist_ok=True)
-            status, error = "complete", None
-            try:
-                for m in progress(log.messages(read), desc=f"scanloc run {spec.name}", unit="msg"):
-                    try:
-                        used = _feed(m, runner, frames, gt)
-                    except DataError as err:
-                        if isinstance(err, PipelineError) and not log_kwargs["skip_bad"]:
-                            raise
-                        if not log_kwargs["skip_bad"]:
-                            raise LogFormatError(log_path, str(err), topic=m.topic,
-                                                 index=m.index) from err
-                        log.reject(m, str(err))
-                        continue
-                    if not used:
-                        log.reject(m, f"not usable by the {spec.name} pipeline")
-            except (DataError, KeyboardInterrupt) as err:
-                status, error = "partial", err
-            stats = {t: s.as_dict() for t, s in log.stats.items()}
-            read_error = getattr(log, "read_error", None)
-            try:
-                result = runner.result()
-            except PipelineError:
-                if error is not None:
-                    raise error from None
-                raise
-            manifest = {
-                "status": status,
-                "error": None if error is None else str(error) or type(error).__name__,
-                "read_error": None if read_error is None else str(read_error),
-                "roles": roles, "roles_read": sorted(read),
-                "notes": result.notes, "counts": result.counts, **result.manifest}
-            write_outputs(out_dir, spec, result, cfg, gt.trajectory(result.world_frame),
-                          log_path=log_path, stats=stats, extra=manifest,
-                          wall_time_s=time.perf_counter() - started, started_utc=started_utc,
-                          created_by=created_by, plots=plots)
+        try:
+            # per-input results go to disk in the staging folder (removed when the run ends)
+            with Spool(outdir.staging) as spool, contextlib.ExitStack() as cleanup:
+                ctx = registry.RunContext(
+                    log_path=log_path, cfg=cfg, roles=dict(roles),
+                    overrides=dict(log_kwargs["topic_overrides"]),
+                    role_counts={k: count.get(v, 0) for k, v in roles.items()},
+                    options=options, frames=frames, rows=spool)
+                runner = spec.make_runner(ctx)  # checks its inputs before anything is read
+                cleanup.callback(runner.close)  # stops worker processes on every way out
+                wanted = set(runner.roles_read) | set(registry.FRAME_ROLES) | {"ground_truth"}
+                read = {k: v for k, v in roles.items() if k in wanted}
+                gt = GroundTruth(spool)
+                status, error = "complete", None
+                try:
+                    for m in progress(log.messages(read), desc=f"scanloc run {spec.name}",
+                                      unit="msg"):
+                        try:
+                            used = _feed(m, runner, frames, gt)
+                        except DataError as err:
+                            if isinstance(err, PipelineError) and not log_kwargs["skip_bad"]:
+                                raise
+                            if not log_kwargs["skip_bad"]:
+                                raise LogFormatError(log_path, str(err), topic=m.topic,
+                                                     index=m.index) from err
+                            log.reject(m, str(err))
+                            continue
+                        if not used:
+                            log.reject(m, f"not usable by the {spec.name} pipeline")
+                except (DataError, KeyboardInterrupt) as err:
+                    status, error = "partial", err
+                stats = {t: s.as_dict() for t, s in log.stats.items()}
+                read_error = getattr(log, "read_error", None)
+                try:
+                    result = runner.result()
+                except PipelineError:
+                    if error is not None:
+                        raise error from None
+                    raise
+                if error is None and (result.failed or result.degraded):
+                    status = "degraded"
+                    if result.failed:
+                        error = PipelineError(result.failed)
+                manifest = {
+                    "status": status,
+                    "error": None if error is None else str(error) or type(error).__name__,
+                    "read_error": None if read_error is None else str(read_error),
+                    "degraded": result.degraded,
+                    "roles": roles, "roles_read": sorted(read),
+                    "notes": result.notes, "counts": result.counts, **result.manifest}
+                write_outputs(outdir.staging, spec, result, cfg, gt.trajectory(result.world_frame),
+                              log_path=log_path, stats=stats, extra=manifest,
+                              wall_time_s=time.perf_counter() - started,
+                              started_utc=started_utc, created_by=created_by, plots=plots)
+            outdir.commit()
+        finally:
+            outdir.discard()  # nothing written (or a failure while writing): --out as it was
+    for warning in result.degraded:
+        click.echo(f"warning: {warning}", err=True)
     if error is not None:
         raise error
     for note in result.notes:

@@ -58,6 +58,7 @@ DEPTH_ROLES = ("depth_points", "depth_image")
 ODOMETRY_ROLES = ("wheel_encoders", "odom")
 SCAN_ROLES = ("depth_points", "depth_image")
 START_WAIT_S = 5.0  # message time the run waits for its initial pose or a scan's extrinsic
+DEGRADED_SCANS_FRACTION = 0.5  # fewer scans giving a measurement: the result is "degraded"
 
 
 def choose_odometry(cfg: IcpRunConfig, available: Iterable[str]) -> str:
@@ -129,6 +130,7 @@ class IcpRun:
         self.wheel_idx: tuple[int, int] | None = None
         self.rows = rows
         self.notes: list[str] = []
+        self.degraded: list[str] = []  # why the result should not be trusted as it is
         self.roles_read = tuple(
             k for k in roles if k in (*SCAN_ROLES, "camera_info", "ground_truth")
             or k == self.odometry_source or (k == "imu" and cfg.use_imu_gyro))
@@ -226,6 +228,9 @@ class IcpRun:
                     f"no transform {self.body_frame} -> {sensor_frame} in the log's TF "
                     f"({self.frames.describe(self.body_frame, sensor_frame)}): {fallback}")
             T = pose_from_xyz_rpy(cfg.camera_xyz_rpy)
+            if self._tf_in_log and cfg.camera_extrinsic == "auto" and sensor_frame:
+                self.degraded.append(f"the log has TF but no transform {self.body_frame} -> "
+                                     f"{sensor_frame}: {fallback}")
         self._extrinsic = T
         assert self.localizer is not None
         self.localizer.T_body_sensor = T
@@ -376,12 +381,23 @@ class IcpPipeline:
 
     def result(self) -> RunResult:
         res = self.run.result()
+        degraded, failed = list(self.run.degraded), None
+        n, used = res.counts["scans"], res.counts["scans_used"]
+        usable = n - (1 if self.run.prior_map is None else 0)  # a first-scan map is no measurement
+        if n == 0:
+            failed = "icp: no depth scan reached the localizer (see the topic counts)"
+        elif usable > 0 and used == 0:
+            failed = (f"icp: none of the {n} scans gave ICP a measurement (each had fewer than "
+                      f"min_pairs={self.run.cfg.icp.min_pairs} pairs against the map: check the "
+                      "map, the depth data and the range limits)")
+        elif usable > 0 and used < DEGRADED_SCANS_FRACTION * usable:
+            degraded.append(f"only {used} of {usable} scans gave ICP a measurement")
         return RunResult(
             trajectories={name: res.trajectory(name) for name in res.tracks},
             world_frame=res.world_frame, counts=res.counts, notes=res.notes,
             manifest={"filters": list(self.run.filters), "odometry_source": res.odometry_source,
                       "map": self.map_note},
-            data=res)
+            data=res, degraded=degraded, failed=failed)
 
 
 def load_map(ctx: RunContext, cfg: IcpRunConfig) -> tuple[IcpMap | None, dict[str, Any]]:

@@ -10,13 +10,14 @@ sides never both wait on a full pipe.
 from __future__ import annotations
 
 import multiprocessing
-import signal
+import os
 import traceback
 from collections import deque
 from typing import Any
 
 import numpy as np
 
+from pipelines.common.procs import become_worker
 from pipelines.icp.config import IcpConfig
 from pipelines.icp.localizer import prepare_scan
 
@@ -51,7 +52,7 @@ class ScanWorker:
         methods = multiprocessing.get_all_start_methods()
         ctx = multiprocessing.get_context("fork" if "fork" in methods else "spawn")
         self._conn, child = ctx.Pipe(duplex=True)
-        self._proc = ctx.Process(target=_serve, args=(child, cfg), daemon=True,
+        self._proc = ctx.Process(target=_serve, args=(child, cfg, os.getpid()), daemon=True,
                                  name="scanloc-scan-worker")
         self._proc.start()
         child.close()
@@ -94,8 +95,8 @@ class ScanWorker:
         self._conn.close()
 
 
-def _serve(conn: Any, cfg: IcpConfig) -> None:
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle
+def _serve(conn: Any, cfg: IcpConfig, parent_pid: int) -> None:
+    become_worker(parent_pid)  # Ctrl-C / SIGTERM are the parent's; dies with the parent
     while True:
         try:
             request = conn.recv()

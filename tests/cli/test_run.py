@@ -445,11 +445,13 @@ def test_log_without_depth_topic(short_sim, short_dir: Path, tmp_path: Path) -> 
                   "--map", short_dir / "map.ply")
     one_line_error(res, 2, "nodepth.mcap", "no depth topic", "PointCloud2", "16UC1/32FC1 Image",
                    "CameraInfo")
+    assert not (tmp_path / "o").exists()  # inputs checked before the output folder is made
     no_info = write_log(tmp_path / "noinfo.mcap",
                         [m for m in short_sim[0] if m[0] != "/camera/depth/camera_info"])
     res = scanloc("run", no_info, "--pipeline", "icp", "--out", tmp_path / "o2",
                   "--map", short_dir / "map.ply")
     one_line_error(res, 2, DEPTH, "has no CameraInfo topic")
+    assert not (tmp_path / "o2").exists()
 
 
 def _run_truncated(short_mcap: Path, short_dir: Path, tmp_path: Path) -> Path:
@@ -631,3 +633,78 @@ def test_sample_log_trajectories_equal_the_golden_files(tmp_path: Path) -> None:
         np.testing.assert_array_equal(a.t_ns, b.t_ns)
         np.testing.assert_allclose(a.xyz, b.xyz, atol=1e-9)
         np.testing.assert_allclose(a.quat_xyzw, b.quat_xyzw, atol=1e-9)
+
+
+def test_a_filter_iekf_rerun_leaves_no_mekf_file(short_mcap: Path, short_dir: Path,
+                                                 tmp_path: Path) -> None:
+    out = tmp_path / "o"
+    run_ok(short_mcap, out, "--no-plots", "--map", short_dir / "map.ply")
+    assert (out / "trajectory_mekf.tum").exists()
+    m = run_ok(short_mcap, out, "--filter", "iekf", "--no-plots", "--map", short_dir / "map.ply")
+    assert not list(out.glob("*mekf*")) and m["filters"] == ["iekf"]
+    assert sorted(m["outputs"]) == sorted(p.name for p in out.iterdir())
+
+
+def test_depth_without_any_valid_pixel_is_a_failed_run_not_a_success(short_sim, short_dir: Path,
+                                                                      tmp_path: Path) -> None:
+    from formats import records as r
+
+    def blank(rec: Any) -> Any:
+        return r.DepthImage(rec.header, rec.encoding, np.full_like(rec.depth_m, np.nan))
+
+    log = write_log(tmp_path / "blank.mcap", [
+        (topic, t, blank(rec) if topic == DEPTH else rec) for topic, t, rec in short_sim[0]])
+    out = tmp_path / "o"
+    res = scanloc("run", log, "--pipeline", "icp", "--filter", "iekf", "--no-plots", "--out", out,
+                  "--map", short_dir / "map.ply")
+    one_line_error(res, 3, "none of the", "scans gave ICP a measurement")
+    m = json.loads((out / "manifest.json").read_text())  # written for inspection
+    assert m["status"] == "degraded" and "none of the" in m["error"]
+    assert m["counts"]["scans"] > 0 and m["counts"]["scans_used"] == 0
+
+
+def test_tf_without_the_camera_frame_is_a_degraded_run(short_sim, short_dir: Path,
+                                                       tmp_path: Path) -> None:
+    from formats import records as r
+
+    def other(rec: Any) -> Any:
+        t = rec.transforms[0]
+        return r.TFMessage((r.Transform(t.header, "some_other_frame", t.translation, t.quat_xyzw),))
+
+    log = write_log(tmp_path / "tf.mcap", [
+        (topic, t, other(rec) if topic == "/tf_static" else rec) for topic, t, rec in short_sim[0]])
+    res = scanloc("run", log, "--pipeline", "icp", "--filter", "iekf", "--no-plots",
+                  "--out", tmp_path / "o", "--map", short_dir / "map.ply")
+    assert res.exit_code == 0, res.output
+    assert "warning: the log has TF but no transform base_link -> camera_depth_optical_frame" \
+        in res.output
+    m = json.loads((tmp_path / "o" / "manifest.json").read_text())
+    assert m["status"] == "degraded" and len(m["degraded"]) == 1 and m["error"] is None
+
+
+def test_sigterm_writes_a_partial_result_and_leaves_no_process_or_file(tmp_path: Path) -> None:
+    """What CI systems and ``timeout`` send: handled like Ctrl-C (exit 143)."""
+    import os
+    import signal
+    import time
+
+    out = tmp_path / "o"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "scanloc_cli.main", "run", str(SAMPLE / "kinect-circle"),
+         "--pipeline", "icp", "--no-plots", "--out", str(out)],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and not list(tmp_path.glob(".o.scanloc-*/.scanloc-spool-*/*")):
+        time.sleep(0.05)  # wait until scans are being localized
+    time.sleep(1.0)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=120)  # returns only when every holder of the pipes is gone
+    assert proc.returncode == 143, err
+    assert "scanloc: terminated" in err and "Traceback" not in err
+    m = json.loads((out / "manifest.json").read_text())
+    assert m["status"] == "partial"
+    assert 0 < len(read_tum(out / "trajectory_iekf.tum")) < 351
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["o"]
+    assert not list(out.glob(".scanloc-spool-*"))
+    with pytest.raises(ProcessLookupError):
+        os.killpg(proc.pid, 0)  # no process of the run's group is left (the scan worker)

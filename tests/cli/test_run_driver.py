@@ -289,3 +289,51 @@ def test_the_log_is_opened_once(monkeypatch: pytest.MonkeyPatch, circle_log: Pat
     res = scanloc("run", log, "--pipeline", pipeline, "--out", tmp_path / "o", "--no-plots", *args)
     assert res.exit_code == 0, res.output
     assert opened == [log]
+
+
+# --- the output folder: replaced as a whole, never destroyed -----------------------------------
+
+
+def test_a_rerun_replaces_the_earlier_run_as_a_whole(circle_log: Path, tmp_path: Path) -> None:
+    out = tmp_path / "o"
+    run_dr(circle_log, out)
+    (out / "trajectory_stale.tum").write_text("# an earlier run's file\n")
+    run_dr(circle_log, out)
+    assert not (out / "trajectory_stale.tum").exists()
+    m = json.loads((out / "manifest.json").read_text())
+    assert sorted(m["outputs"]) == sorted(p.name for p in out.iterdir())
+    assert [p.name for p in tmp_path.iterdir()] == ["o"]  # no staging folder left beside it
+
+
+def test_a_run_that_writes_nothing_leaves_the_folder_as_it_was(circle_log: Path,
+                                                                tmp_path: Path) -> None:
+    out = tmp_path / "o"
+    run_dr(circle_log, out)
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    log = write_log(tmp_path / "noodom.mcap", [m for m in circle_messages() if m[0] != "/odom"])
+    run_dr(log, out, code=2)
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["noodom.mcap", "o"]
+
+
+def test_a_folder_that_is_not_a_run_is_replaced_only_with_force(circle_log: Path,
+                                                                 tmp_path: Path) -> None:
+    out = tmp_path / "mine"
+    out.mkdir()
+    (out / "notes.txt").write_text("my notes\n")
+    res = run_dr(circle_log, out, code=2)
+    assert "not empty and not an earlier scanloc run" in res.output and "--force" in res.output
+    assert (out / "notes.txt").read_text() == "my notes\n"
+    run_dr(circle_log, out, "--force")
+    assert not (out / "notes.txt").exists() and (out / "trajectory_dr.tum").exists()
+
+
+def test_an_output_folder_holding_an_input_is_refused(circle_log: Path, tmp_path: Path) -> None:
+    log = tmp_path / "in" / "circle.mcap"
+    log.parent.mkdir()
+    log.write_bytes(circle_log.read_bytes())
+    res = run_dr(log, tmp_path / "in", "--force", code=2)
+    assert "holds the input" in res.output and log.exists()
+    res = run_dr(log, tmp_path / "a_file.txt", code=2) if (tmp_path / "a_file.txt").write_text("x") \
+        else None
+    assert res is not None and "is a file" in res.output
