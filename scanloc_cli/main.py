@@ -53,6 +53,17 @@ class LazyGroup(click.Group):
         module, attr = COMMANDS[cmd_name].split(":")
         return getattr(importlib.import_module(module), attr)
 
+    def parse_args(self, ctx: click.Context, args: list[str]) -> list[str]:
+        """A bad option of ``scanloc`` itself (before the command): one line, exit 2."""
+        debug = "--debug" in args
+        try:
+            return super().parse_args(ctx, args)
+        except click.UsageError as err:
+            if debug:
+                raise
+            click.echo(f"scanloc: error: {err.format_message()}", err=True)
+            ctx.exit(2)
+
     def invoke(self, ctx: click.Context) -> Any:
         debug = bool(ctx.params.get("debug"))
         main = threading.current_thread() is threading.main_thread()  # signals: main thread only
