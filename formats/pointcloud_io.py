@@ -77,6 +77,20 @@ def _split_header(path: PathLike, data: bytes, end: bytes,
     return [ln.strip() for ln in lines if ln.strip()], data[m.end():]
 
 
+MAX_POINTS = 1_000_000_000  # a map of more points is refused before anything is allocated
+
+
+def _count(where: str, text: str) -> int:
+    """A header's point count: a whole number in [0, MAX_POINTS]."""
+    try:
+        n = int(text)
+    except ValueError:
+        raise DataError(f"{where}: point count {text!r} is not a whole number") from None
+    if not 0 <= n <= MAX_POINTS:
+        raise DataError(f"{where}: point count {n} outside [0, {MAX_POINTS}]")
+    return n
+
+
 def _columns(path: PathLike, table: np.ndarray, names: list[str]) -> tuple[np.ndarray, np.ndarray | None]:
     missing = [n for n in ("x", "y", "z") if n not in names]
     if missing:
@@ -104,14 +118,20 @@ def read_ply(path: PathLike) -> tuple[np.ndarray, np.ndarray | None]:
         raise DataError(f"{path}: not a PLY file (expected 'ply' magic)")
     header, body = _split_header(path, data, rb"end_header\r?\n", "end_header")
     fmt, count, props, in_vertex, before = None, None, [], False, 0
-    for line in header[1:]:
+    for lineno, line in enumerate(header[1:], start=2):
         words = line.split()
+        if words[0] in ("comment", "obj_info"):
+            continue
+        need = {"format": 3, "element": 3, "property": 3}.get(words[0], 1)
+        if len(words) < need or (words[0] == "property" and words[1] == "list" and len(words) < 5):
+            raise DataError(f"{path}:{lineno}: PLY header line {line!r} lacks words "
+                            f"(expected {need} or more)")
         if words[0] == "format":
             fmt = words[1]
         elif words[0] == "element":
             in_vertex = words[1] == "vertex"
             if in_vertex:
-                count = int(words[2])
+                count = _count(f"{path}:{lineno}", words[2])
             elif count is None:
                 before += 1
         elif words[0] == "property" and in_vertex:
@@ -128,7 +148,9 @@ def read_ply(path: PathLike) -> tuple[np.ndarray, np.ndarray | None]:
     if fmt == "ascii":
         rows = body.decode("ascii", errors="replace").split("\n")[:count]
         try:
-            values = np.array([[float(v) for v in row.split()[:len(props)]] for row in rows])
+            values = np.array([[float(v) for v in row.split()[:len(props)]] for row in rows],
+                              dtype=np.float64).reshape(-1, len(props)) if count else \
+                np.empty((0, len(props)))
         except ValueError as err:
             raise DataError(f"{path}: bad ASCII vertex value: {err}") from err
         if values.shape != (count, len(props)):
@@ -172,9 +194,10 @@ def read_pcd(path: PathLike) -> tuple[np.ndarray, np.ndarray | None]:
         sizes = [int(s) for s in meta["SIZE"]]
         types = meta["TYPE"]
         counts = [int(c) for c in meta.get("COUNT", ["1"] * len(names))]
-        n = int(meta["POINTS"][0])
+        points = meta["POINTS"][0]
     except (KeyError, ValueError, IndexError) as err:
         raise DataError(f"{path}: PCD header lacks or garbles {err}") from err
+    n = _count(f"{path}: POINTS", points)
     if any(c != 1 for c in counts):
         raise DataError(f"{path}: PCD fields with COUNT > 1 are not supported")
     try:

@@ -41,7 +41,7 @@ import numpy as np
 
 from formats import records as r
 from formats.decode import depth_to_cloud
-from formats.errors import PipelineError, TopicError, UsageError
+from formats.errors import DataError, PipelineError, TopicError, UsageError
 from formats.poses import pose_matrix
 from pipelines.common.frames import FrameTree
 from pipelines.common.rows import RowsFactory
@@ -418,10 +418,34 @@ def load_map(ctx: RunContext, cfg: IcpRunConfig) -> tuple[IcpMap | None, dict[st
                              f"--map-from-first-scan (looked for {beside.name} beside the log)")
         map_path = beside
     points, normals = read_map(map_path)
-    if normals is None:
+    n_file = int(points.shape[0])
+    note: dict[str, Any] = {"source": str(map_path), "points_in_file": n_file}
+    finite = np.all(np.isfinite(points), axis=1)
+    if not finite.all():
+        note["points_not_finite"] = int((~finite).sum())  # dropped
+        points = points[finite]
+        normals = None if normals is None else normals[finite]
+    if normals is not None:
+        length = np.linalg.norm(normals, axis=1)
+        if not np.all(np.isfinite(length) & (length > 1e-6)):
+            note["normals"] = "estimated (the file's normals are zero or not finite for " \
+                              f"{int((~(np.isfinite(length) & (length > 1e-6))).sum())} points)"
+            normals = None
+        elif np.any(np.abs(length - 1) > 1e-3):  # not unit: a point-to-plane residual needs it
+            normals = normals / length[:, None]
+    if normals is None and len(points) >= 3:
         normals = estimate_normals(points, radius_m=4 * cfg.icp.map_voxel_m)
+        note.setdefault("normals", "estimated (none in the file)")
+    need = cfg.icp.min_pairs
+    if len(points) < need:
+        raise DataError(f"{map_path}: {len(points)} usable map points (of {n_file}); ICP needs "
+                        f"at least min_pairs={need}")
     m = IcpMap.from_points(points, normals, cfg.icp.map_voxel_m)
-    return m, {"source": str(map_path), "points_in_file": int(points.shape[0]), "points_used": len(m)}
+    if len(m) < need:
+        raise DataError(f"{map_path}: {len(m)} map points after the {cfg.icp.map_voxel_m} m voxel "
+                        f"grid (of {n_file}); ICP needs at least min_pairs={need}")
+    note["points_used"] = len(m)
+    return m, note
 
 
 def make_runner(ctx: RunContext) -> IcpPipeline:

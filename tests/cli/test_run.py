@@ -708,3 +708,21 @@ def test_sigterm_writes_a_partial_result_and_leaves_no_process_or_file(tmp_path:
     assert not list(out.glob(".scanloc-spool-*"))
     with pytest.raises(ProcessLookupError):
         os.killpg(proc.pid, 0)  # no process of the run's group is left (the scan worker)
+
+
+def test_maps_too_small_or_with_bad_values(short_mcap: Path, short_sim, tmp_path: Path) -> None:
+    from formats.pointcloud_io import write_ply
+
+    ply = short_sim[1]
+    base = ["run", short_mcap, "--pipeline", "icp", "--filter", "iekf", "--no-plots"]
+    write_ply(tmp_path / "tiny.ply", ply.points[:3], ply.normals[:3])
+    one_line_error(scanloc(*base, "--out", tmp_path / "o", "--map", tmp_path / "tiny.ply"), 3,
+                   "tiny.ply: 3 usable map points (of 3); ICP needs at least min_pairs=30")
+    assert not (tmp_path / "o").exists()
+    pts = ply.points.copy()
+    pts[:5] = np.nan
+    write_ply(tmp_path / "nan.ply", pts, np.zeros_like(pts))  # NaN points and zero normals
+    m = run_ok(short_mcap, tmp_path / "o2", "--filter", "iekf", "--no-plots",
+               "--map", tmp_path / "nan.ply")
+    assert m["map"]["points_not_finite"] == 5 and m["map"]["normals"].startswith("estimated")
+    assert m["status"] == "complete" and m["counts"]["scans_used"] == m["counts"]["scans"]

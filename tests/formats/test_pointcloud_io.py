@@ -80,3 +80,36 @@ def test_bad_files_raise_named_errors(tmp_path: Path) -> None:
         read_ply(tmp_path / "missing.ply")
     with pytest.raises(UsageError, match="unknown map format"):
         read_map(tmp_path / "m.xyz")
+
+
+HEAD = b"ply\nformat ascii 1.0\n"
+XYZ = b"property float x\nproperty float y\nproperty float z\nend_header\n"
+
+
+@pytest.mark.parametrize("header,fragment", [
+    (HEAD + b"element vertex many\n" + XYZ, r"t\.ply:3: point count 'many' is not a whole number"),
+    (HEAD + b"element vertex -5\n" + XYZ, r"t\.ply:3: point count -5 outside"),
+    (HEAD + b"element vertex 10000000000000\n" + XYZ, r"t\.ply:3: point count 10000000000000"),
+    (HEAD + b"element vertex\n" + XYZ, r"t\.ply:3: PLY header line 'element vertex' lacks words"),
+    (HEAD + b"element vertex 1\nproperty float\n" + XYZ, r"t\.ply:4: PLY header line"),
+])
+def test_bad_ply_headers_name_the_file_and_line(tmp_path: Path, header: bytes,
+                                                fragment: str) -> None:
+    path = tmp_path / "t.ply"
+    path.write_bytes(header + b"1 2 3\n")
+    with pytest.raises(DataError, match=fragment):
+        read_ply(path)
+
+
+def test_a_ply_of_zero_vertices_reads_as_empty(tmp_path: Path) -> None:
+    path = tmp_path / "t.ply"
+    path.write_bytes(HEAD + b"element vertex 0\n" + XYZ)
+    pts, nrm = read_ply(path)
+    assert pts.shape == (0, 3) and nrm is None
+
+
+def test_pcd_point_count_is_checked(tmp_path: Path) -> None:
+    path = tmp_path / "c.pcd"
+    path.write_text("FIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\nPOINTS -1\nDATA ascii\n")
+    with pytest.raises(DataError, match=r"c\.pcd: POINTS: point count -1 outside"):
+        read_pcd(path)
