@@ -137,7 +137,8 @@ def run(log_path: Path, pipeline: str, config_file: Path | None, preset: str,
                            plots=() if no_plots else (("png", "pdf") if plot_pdf else ("png",)),
                            started=started, started_utc=started_utc, created_by=created_by,
                            force=force, inputs=inputs)
-    for name, n in outcome.items():
+    root = click.get_current_context().find_root().obj or {}
+    for name, n in [] if root.get("quiet") else outcome.items():
         click.echo(f"{name}: {n} poses -> {out_dir / f'trajectory_{name}.tum'}", err=True)
 
 
@@ -222,6 +223,9 @@ def run_pipeline(spec: registry.PipelineSpec, log_path: Path, cfg: Any, options:
                     if error is not None:
                         raise error from None
                     raise
+                if not any(len(t) for t in result.trajectories.values()):
+                    raise error or PipelineError(  # nothing to write
+                        result.failed or f"{spec.name}: no poses were estimated")
                 if error is None and (result.failed or result.degraded):
                     status = "degraded"
                     if result.failed:
@@ -240,11 +244,13 @@ def run_pipeline(spec: registry.PipelineSpec, log_path: Path, cfg: Any, options:
             outdir.commit()
         finally:
             outdir.discard()  # nothing written (or a failure while writing): --out as it was
-    for warning in result.degraded:
+    ctx = click.get_current_context(silent=True)
+    quiet = bool(ctx and ctx.find_root().obj and ctx.find_root().obj.get("quiet"))
+    for warning in [] if quiet else result.degraded:
         click.echo(f"warning: {warning}", err=True)
     if error is not None:
         raise error
-    for note in result.notes:
+    for note in [] if quiet else result.notes:
         click.echo(f"note: {note}", err=True)
     return {name: len(t) for name, t in result.trajectories.items()}
 
@@ -259,6 +265,9 @@ def _feed(m: Any, runner: registry.Runner, frames: Any, gt: GroundTruth) -> bool
         if "ground_truth" not in runner.roles_read:
             return True
     return runner.feed(m.role, m.t_ns, m.record)
+
+
+QUAT_NORM_TOL = 1e-3  # ground-truth quaternions this close to unit norm are normalised
 
 
 class GroundTruth:
@@ -276,13 +285,17 @@ class GroundTruth:
         if self._cols is None:
             self._cols = Columns(POSE_COLUMNS, self._rows)
         for p in poses_of(record):
+            q = np.asarray(p.quat_xyzw, dtype=np.float64)
+            norm = float(np.linalg.norm(q))
+            if not (np.all(np.isfinite(p.xyz)) and abs(norm - 1) <= QUAT_NORM_TOL):
+                raise DataError(f"ground-truth pose {list(p.xyz)} / quaternion {q.tolist()} "
+                                f"(norm {norm:.6g}) is not a pose")
             self.frame_id = self.frame_id or p.parent
             # a message holding one pose is stamped by the reader's time source
             stamp = t_ns if not hasattr(record, "poses") else p.stamp_ns
             if len(self._cols) and stamp <= int(self._cols.t_ns[-1]):
                 continue  # a republished Path: each pose once
-            q = np.asarray(p.quat_xyzw, dtype=np.float64)
-            self._cols.append_row({"t_ns": stamp, "xyz": p.xyz, "quat_xyzw": q / np.linalg.norm(q)})
+            self._cols.append_row({"t_ns": stamp, "xyz": p.xyz, "quat_xyzw": q / norm})
 
     def trajectory(self, frame_id: str) -> Any:
         """The poses as a Trajectory in ``frame_id`` (the estimate's frame), or ``None``."""

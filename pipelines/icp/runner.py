@@ -46,6 +46,7 @@ from formats.poses import pose_matrix
 from pipelines.common.frames import FrameTree
 from pipelines.common.rows import RowsFactory
 from pipelines.common.startup import StartHold
+from pipelines.icp import inputs
 from pipelines.icp.localizer import (
     FILTERS, DiagnosticsTable, FilterTrack, IcpLocalizer, IcpRunConfig, pose_from_xyz_rpy,
     prepare_scan, scan_seed,
@@ -59,6 +60,8 @@ ODOMETRY_ROLES = ("wheel_encoders", "odom")
 SCAN_ROLES = ("depth_points", "depth_image")
 START_WAIT_S = 5.0  # message time the run waits for its initial pose or a scan's extrinsic
 DEGRADED_SCANS_FRACTION = 0.5  # fewer scans giving a measurement: the result is "degraded"
+MAX_SPEED_MPS = 100.0  # odometry faster than this is a bad sample (skipped with --skip-bad)
+MAX_RATE_RADPS = 100.0  # likewise a yaw / gyro rate
 
 
 def choose_odometry(cfg: IcpRunConfig, available: Iterable[str]) -> str:
@@ -128,6 +131,7 @@ class IcpRun:
         self.camera_info: r.CameraInfo | None = None
         self.pending_depth: tuple[int, r.DepthImage] | None = None
         self.wheel_idx: tuple[int, int] | None = None
+        self._last_wheels: tuple[int, float, float] | None = None  # the last counts taken
         self.rows = rows
         self.notes: list[str] = []
         self.degraded: list[str] = []  # why the result should not be trusted as it is
@@ -161,6 +165,8 @@ class IcpRun:
                 self._advance()
             return True
         if role not in (*SCAN_ROLES, "camera_info", "imu") and role != self.odometry_source:
+            return False
+        if not self._check(role, t_ns, record):
             return False
         if self._hold or self.localizer is None or (role in SCAN_ROLES and self._extrinsic is None):
             self._hold.push(role, t_ns, record)
@@ -327,6 +333,34 @@ class IcpRun:
                     prepared=self._prepare(xyz, index))
 
     def _wheels(self, t_ns: int, js: r.JointState) -> bool:
+        loc = self._loc()
+        if self._older_than_accepted(t_ns):
+            return False
+        i, j = self.wheel_idx  # set by _check
+        left, right = float(js.position[i]), float(js.position[j])
+        self._apply(t_ns, lambda: loc.on_wheel_counts(t_ns, left, right))
+        return True
+
+    def _check(self, role: str, t_ns: int, record: Any) -> bool:
+        """Refuse a bad input when it arrives (``DataError``: skipped and counted with
+        ``--skip-bad``), before it is held or queued; False for one that cannot be used."""
+        if role == "depth_image" and not isinstance(record, r.DepthImage):
+            raise DataError(f"icp: the depth_image topic holds {getattr(record, 'encoding', '?')} "
+                            "images, not 16UC1/32FC1 depth (choose it with --topic depth_image=)")
+        if role == "depth_points":
+            missing = [k for k in "xyz" if k not in record.fields]
+            if missing:
+                raise DataError(f"icp: the point cloud has no field {', '.join(missing)} "
+                                f"(fields: {', '.join(record.fields)})")
+        if role == "odom":
+            _check_twist("odometry", record.angular, record.linear)
+        if role == "imu":
+            _check_twist("IMU gyro", record.angular_velocity)
+        if role == "wheel_encoders":
+            return self._check_wheels(t_ns, record)
+        return True
+
+    def _check_wheels(self, t_ns: int, js: r.JointState) -> bool:
         if self.wheel_idx is None:
             names = [n.lower() for n in js.name]
             left = [i for i, n in enumerate(names) if "left" in n]
@@ -337,11 +371,17 @@ class IcpRun:
         i, j = self.wheel_idx
         if js.position.shape[0] <= max(i, j):
             return False
-        loc = self._loc()
-        if self._older_than_accepted(t_ns):
-            return False
         left, right = float(js.position[i]), float(js.position[j])
-        self._apply(t_ns, lambda: loc.on_wheel_counts(t_ns, left, right))
+        if self._last_wheels is not None and t_ns > self._last_wheels[0]:
+            c = self.cfg.icp
+            t0, left0, right0 = self._last_wheels
+            omega, mu = inputs.from_wheel_counts(left - left0, right - right0, (t_ns - t0) * 1e-9,
+                                                 c.kappa1_counts_per_m, c.kappa2_track_m)
+            _check_twist("wheel encoder", omega, mu)  # before the counts are taken
+        elif not (np.isfinite(left) and np.isfinite(right)):
+            raise DataError(f"wheel encoder counts are not finite: {left}, {right}")
+        if self._last_wheels is None or t_ns > self._last_wheels[0]:
+            self._last_wheels = (t_ns, left, right)
         return True
 
     # --- result -------------------------------------------------------------------------------
@@ -363,6 +403,16 @@ class IcpRun:
                             counts=counts, odometry_source=self.odometry_source,
                             world_frame=self.world_frame or "world",
                             notes=list(dict.fromkeys(self.notes)))
+
+
+def _check_twist(source: str, omega: np.ndarray, mu: np.ndarray | None = None) -> None:
+    """A bad odometry sample is a data error (skipped and counted with --skip-bad)."""
+    w = float(np.max(np.abs(omega)))
+    v = 0.0 if mu is None else float(np.max(np.abs(mu)))
+    if not (np.isfinite(w) and np.isfinite(v)) or w > MAX_RATE_RADPS or v > MAX_SPEED_MPS:
+        what = f"rate {w:g} rad/s" + ("" if mu is None else f", speed {v:g} m/s")
+        raise DataError(f"{source} {what} is not plausible (limits {MAX_RATE_RADPS:g} rad/s, "
+                        f"{MAX_SPEED_MPS:g} m/s)")
 
 
 class IcpPipeline:

@@ -726,3 +726,54 @@ def test_maps_too_small_or_with_bad_values(short_mcap: Path, short_sim, tmp_path
                "--map", tmp_path / "nan.ply")
     assert m["map"]["points_not_finite"] == 5 and m["map"]["normals"].startswith("estimated")
     assert m["status"] == "complete" and m["counts"]["scans_used"] == m["counts"]["scans"]
+
+
+def _replace_nth(messages: list[Message], topic: str, n: int, fn: Callable[[Any], Any]) -> list[Message]:
+    out, k = [], 0
+    for tp, t, rec in messages:
+        if tp == topic:
+            rec = fn(rec) if k == n else rec
+            k += 1
+        out.append((tp, t, rec))
+    return out
+
+
+def _zero_quaternion(rec: Any) -> Any:
+    from formats import records as r
+    return r.Pose(rec.header, rec.position, np.zeros(4))
+
+
+def _huge_counts(rec: Any) -> Any:
+    from formats import records as r
+    return r.JointState(rec.header, rec.name, rec.position * 0 + 1e300, rec.velocity, rec.effort)
+
+
+@pytest.mark.parametrize("topic,n,fn,fragment", [
+    ("/mocap/pose", 5, _zero_quaternion, "is not a pose"),
+    ("/wheel_encoders", 20, _huge_counts, "wheel encoder rate"),
+])
+def test_a_bad_sample_stops_the_run_or_is_skipped_and_counted(
+        short_sim, short_dir: Path, tmp_path: Path, topic: str, n: int, fn: Any,
+        fragment: str) -> None:
+    log = write_log(tmp_path / "bad.mcap", _replace_nth(short_sim[0], topic, n, fn))
+    args = ["--filter", "iekf", "--no-plots", "--map", short_dir / "map.ply"]
+    res = scanloc("run", log, "--pipeline", "icp", "--out", tmp_path / "o", *args)
+    one_line_error(res, 3, f"topic {topic} message #{n}", fragment)
+    assert json.loads((tmp_path / "o" / "manifest.json").read_text())["status"] == "partial"
+    m = run_ok(log, tmp_path / "skip", "--skip-bad", *args)
+    assert m["status"] == "complete" and m["topics"][topic]["bad"] == 1
+    assert m["counts"]["scans_used"] == m["counts"]["scans"] > 0
+
+
+def test_a_colour_image_as_depth_is_a_data_error(short_sim, short_dir: Path, tmp_path: Path) -> None:
+    from formats import records as r
+
+    msgs = list(short_sim[0])
+    for topic, t, rec in list(msgs):
+        if topic == DEPTH:
+            msgs.append(("/camera/color/image_raw", t,
+                         r.Image(rec.header, "rgb8", np.zeros((*rec.depth_m.shape, 3), np.uint8))))
+    log = write_log(tmp_path / "rgb.mcap", sorted(msgs, key=lambda m: m[1]))
+    res = scanloc("run", log, "--pipeline", "icp", "--out", tmp_path / "o", "--no-plots",
+                  "--map", short_dir / "map.ply", "--topic", "depth_image=/camera/color/image_raw")
+    one_line_error(res, 3, "/camera/color/image_raw message #0", "holds rgb8 images")
