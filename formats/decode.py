@@ -16,10 +16,16 @@ Validation choices (see ``docs/formats.md``):
   length with integer arithmetic before any array is allocated.
 - Depth: ``16UC1`` millimetres -> metres with 0 -> NaN; ``32FC1`` metres with
   0, negative and non-finite -> NaN.
+- Field types are checked, not assumed: a log's own type definitions drive the
+  deserialisers, so a damaged definition can hand us a string where a number
+  belongs, an array for a scalar, a missing field. The accessors raise
+  :class:`DecodeError` for all of those; any other exception from a decoder is a
+  bug in it and propagates as such.
 """
 
 from __future__ import annotations
 
+import array
 from collections.abc import Callable
 from typing import Any
 
@@ -57,29 +63,102 @@ def _f(obj: Any, name: str) -> Any:
         raise DecodeError(f"message has no field {name!r}") from None
 
 
+def _kind(v: Any) -> str:
+    """What a value is, for messages about a field of the wrong type."""
+    if isinstance(v, np.ndarray):
+        return f"an array of {v.dtype}"
+    return f"{type(v).__name__} {v!r}"[:60] if isinstance(v, (str, bytes)) else type(v).__name__
+
+
+def _int(obj: Any, name: str) -> int:
+    """An integer (or bool) field as a Python int."""
+    v = _f(obj, name)
+    if isinstance(v, (int, np.integer, np.bool_)):
+        return int(v)
+    raise DecodeError(f"field {name!r} is {_kind(v)}, expected an integer")
+
+
+def _float(obj: Any, name: str) -> float:
+    """A numeric field as a Python float (not checked for NaN/inf)."""
+    v = _f(obj, name)
+    if isinstance(v, (int, float, np.integer, np.floating, np.bool_)):
+        return float(v)
+    raise DecodeError(f"field {name!r} is {_kind(v)}, expected a number")
+
+
+def _bool(obj: Any, name: str) -> bool:
+    return bool(_int(obj, name))
+
+
+def _str(obj: Any, name: str) -> str:
+    v = _f(obj, name)
+    if isinstance(v, str):
+        return v
+    raise DecodeError(f"field {name!r} is {_kind(v)}, expected a string")
+
+
+def _seq(obj: Any, name: str) -> list[Any] | tuple[Any, ...]:
+    """A sequence field (``T[]`` of messages or strings) as the backend's list/tuple."""
+    v = _f(obj, name)
+    if isinstance(v, (list, tuple)):
+        return v
+    raise DecodeError(f"field {name!r} is {_kind(v)}, expected a sequence")
+
+
 def stamp_ns(t: Any) -> int:
     """``builtin_interfaces/Time`` (``sec/nanosec``) or ROS 1 time (``secs/nsecs``) in ns."""
     if hasattr(t, "nanosec"):
-        return int(t.sec) * 1_000_000_000 + int(t.nanosec)
-    return int(t.secs) * 1_000_000_000 + int(t.nsecs)
+        return _int(t, "sec") * 1_000_000_000 + _int(t, "nanosec")
+    if hasattr(t, "nsecs"):
+        return _int(t, "secs") * 1_000_000_000 + _int(t, "nsecs")
+    raise DecodeError(f"stamp is {_kind(t)}, expected a time (sec/nanosec or secs/nsecs)")
 
 
 def header_of(msg: Any) -> r.Header:
     h = _f(msg, "header")
-    return r.Header(stamp_ns(_f(h, "stamp")), str(_f(h, "frame_id")))
+    return r.Header(stamp_ns(_f(h, "stamp")), _str(h, "frame_id"))
 
 
-def raw_bytes(data: Any) -> memoryview:
-    """A ``uint8[]`` field as a read-only byte view (ndarray, bytes or list)."""
+def raw_bytes(data: Any, what: str = "data") -> memoryview:
+    """A ``uint8[]`` field as a read-only byte view (uint8 ndarray, bytes, memoryview or a
+    list of ints).
+
+    Raises:
+        DecodeError: anything else (a damaged type definition can make it a string,
+            a float array, a number).
+    """
     if isinstance(data, np.ndarray):
-        return memoryview(np.ascontiguousarray(data, dtype=np.uint8)).cast("B")
-    if isinstance(data, (bytes, bytearray, memoryview)):
+        if data.ndim == 1 and data.dtype.kind in "ui" and data.dtype.itemsize == 1:
+            return memoryview(np.ascontiguousarray(data).view(np.uint8)).cast("B")
+    elif isinstance(data, (bytes, bytearray)) or (isinstance(data, memoryview)
+                                                  and data.c_contiguous):
         return memoryview(data).cast("B")
-    return memoryview(bytes(data))
+    elif isinstance(data, (list, tuple)) and all(
+            isinstance(b, (int, np.integer)) and 0 <= b <= 255 for b in data):
+        return memoryview(bytes(data))
+    raise DecodeError(f"{what} is {_kind(data)}, expected bytes")
+
+
+def _numbers(v: Any, what: str) -> np.ndarray:
+    """A numeric array field (ndarray, list, tuple, array.array) as an ndarray.
+
+    ROS has no nested arrays, so a backend's list holds scalars or messages; anything
+    but numbers (strings, messages, bytes, a lone scalar) is a DecodeError.
+    """
+    if isinstance(v, np.ndarray):
+        a = v
+    elif isinstance(v, (list, tuple, array.array)) and all(
+            isinstance(x, (int, float, np.integer, np.floating, np.bool_)) for x in v):
+        a = np.asarray(v)
+    else:
+        raise DecodeError(f"{what} is {_kind(v)}, expected numbers")
+    if a.dtype.kind not in "biuf":
+        raise DecodeError(f"{what} is {_kind(a)}, expected numbers")
+    return a.reshape(-1)
 
 
 def floats(v: Any, n: int | None = None, *, what: str, finite: bool = True) -> np.ndarray:
-    out = np.array(v, dtype=np.float64).reshape(-1)
+    out = _numbers(v, what).astype(np.float64)
     if n is not None and out.shape[0] != n:
         raise DecodeError(f"{what}: expected {n} values, found {out.shape[0]}")
     if finite and not np.all(np.isfinite(out)):
@@ -88,11 +167,11 @@ def floats(v: Any, n: int | None = None, *, what: str, finite: bool = True) -> n
 
 
 def _vec3(v: Any, what: str) -> np.ndarray:
-    return floats([_f(v, "x"), _f(v, "y"), _f(v, "z")], what=what)
+    return floats([_float(v, "x"), _float(v, "y"), _float(v, "z")], what=what)
 
 
 def _quat(q: Any, what: str) -> np.ndarray:
-    return floats([_f(q, "x"), _f(q, "y"), _f(q, "z"), _f(q, "w")], what=what)
+    return floats([_float(q, k) for k in ("x", "y", "z", "w")], what=what)
 
 
 def _mat(v: Any, n: int, what: str, *, finite: bool = True) -> np.ndarray:
@@ -104,10 +183,13 @@ def _mat(v: Any, n: int, what: str, *, finite: bool = True) -> np.ndarray:
 
 def decode_pointcloud(msg: Any) -> r.PointCloud:
     """``sensor_msgs/PointCloud2`` -> :class:`PointCloud` (see module notes on validation)."""
-    height, width = int(_f(msg, "height")), int(_f(msg, "width"))
-    point_step, row_step = int(_f(msg, "point_step")), int(_f(msg, "row_step"))
-    data = raw_bytes(_f(msg, "data"))
+    height, width = _int(msg, "height"), _int(msg, "width")
+    point_step, row_step = _int(msg, "point_step"), _int(msg, "row_step")
+    data = raw_bytes(_f(msg, "data"), "PointCloud2 data")
     # integer checks first: never allocate what the header claims before it matches the data
+    if min(height, width, point_step, row_step) < 0:
+        raise DecodeError(f"PointCloud2 has a negative size: height {height}, width {width}, "
+                          f"point_step {point_step}, row_step {row_step}")
     if height * row_step != len(data):
         raise DecodeError(
             f"PointCloud2 declares height*row_step = {height}*{row_step} = {height * row_step} "
@@ -115,11 +197,11 @@ def decode_pointcloud(msg: Any) -> r.PointCloud:
     if row_step < width * point_step:
         raise DecodeError(
             f"PointCloud2 row_step {row_step} < width*point_step = {width}*{point_step}")
-    order = ">" if bool(_f(msg, "is_bigendian")) else "<"
+    order = ">" if _bool(msg, "is_bigendian") else "<"
     names, formats, offsets = [], [], []
-    for pf in _f(msg, "fields"):
-        name, datatype = str(_f(pf, "name")), int(_f(pf, "datatype"))
-        offset, count = int(_f(pf, "offset")), int(_f(pf, "count"))
+    for pf in _seq(msg, "fields"):
+        name, datatype = _str(pf, "name"), _int(pf, "datatype")
+        offset, count = _int(pf, "offset"), _int(pf, "count")
         if datatype not in POINTFIELD_DTYPES:
             raise DecodeError(f"PointCloud2 field {name!r}: unknown datatype {datatype}")
         base = POINTFIELD_DTYPES[datatype].newbyteorder(order)
@@ -147,19 +229,21 @@ def decode_pointcloud(msg: Any) -> r.PointCloud:
         for name, fmt in zip(names, formats):
             base, extra = (fmt[0], fmt[1]) if isinstance(fmt, tuple) else (fmt, ())
             fields[name] = np.zeros(shape + extra, dtype=base.newbyteorder("="))
-    return r.PointCloud(header_of(msg), height, width, fields, bool(_f(msg, "is_dense")))
+    return r.PointCloud(header_of(msg), height, width, fields, _bool(msg, "is_dense"))
 
 
 def _pixels(msg: Any) -> tuple[str, np.ndarray]:
-    encoding = str(_f(msg, "encoding"))
+    encoding = _str(msg, "encoding")
     if encoding not in IMAGE_ENCODINGS:
         raise DecodeError(f"Image encoding {encoding!r} not supported "
                           f"(expected one of {', '.join(IMAGE_ENCODINGS)})")
     kind, channels = IMAGE_ENCODINGS[encoding]
-    dt = np.dtype(kind).newbyteorder(">" if int(_f(msg, "is_bigendian")) else "<")
-    height, width, step = int(_f(msg, "height")), int(_f(msg, "width")), int(_f(msg, "step"))
-    data = raw_bytes(_f(msg, "data"))
+    dt = np.dtype(kind).newbyteorder(">" if _bool(msg, "is_bigendian") else "<")
+    height, width, step = _int(msg, "height"), _int(msg, "width"), _int(msg, "step")
+    data = raw_bytes(_f(msg, "data"), "Image data")
     row_bytes = width * channels * dt.itemsize
+    if min(height, width, step) < 0:
+        raise DecodeError(f"Image has a negative size: {width}x{height}, step {step}")
     if height * step != len(data) or step < row_bytes:
         raise DecodeError(
             f"Image {width}x{height} {encoding} with step {step} needs {height * step} bytes "
@@ -242,8 +326,8 @@ def depth_to_cloud(depth: r.DepthImage, info: r.CameraInfo) -> r.PointCloud:
 
 def decode_camera_info(msg: Any) -> r.CameraInfo:
     return r.CameraInfo(
-        header_of(msg), int(_f(msg, "height")), int(_f(msg, "width")),
-        str(_f(msg, "distortion_model")), floats(_f(msg, "d"), what="CameraInfo D"),
+        header_of(msg), _int(msg, "height"), _int(msg, "width"),
+        _str(msg, "distortion_model"), floats(_f(msg, "d"), what="CameraInfo D"),
         _mat(_f(msg, "k"), 3, "CameraInfo K"), _mat(_f(msg, "r"), 3, "CameraInfo R"),
         floats(_f(msg, "p"), 12, what="CameraInfo P").reshape(3, 4))
 
@@ -258,7 +342,7 @@ def decode_odometry(msg: Any) -> r.Odometry:
     pos, quat = _pose_parts(_f(pwc, "pose"), "Odometry pose")
     tw = _f(twc, "twist")
     return r.Odometry(
-        header_of(msg), str(_f(msg, "child_frame_id")), pos, quat,
+        header_of(msg), _str(msg, "child_frame_id"), pos, quat,
         _mat(_f(pwc, "covariance"), 6, "Odometry pose covariance"),
         _vec3(_f(tw, "linear"), "Odometry linear velocity"),
         _vec3(_f(tw, "angular"), "Odometry angular velocity"),
@@ -283,30 +367,32 @@ def decode_imu(msg: Any) -> r.Imu:
 
 def decode_navsatfix(msg: Any) -> r.NavSatFix:
     st = _f(msg, "status")
-    status, cov_type = int(_f(st, "status")), int(_f(msg, "position_covariance_type"))
-    lat_lon = floats([_f(msg, "latitude"), _f(msg, "longitude")], what="NavSatFix lat/lon",
-                     finite=status >= 0)  # no fix (-1) may carry NaN
-    alt = float(_f(msg, "altitude"))
+    status, cov_type = _int(st, "status"), _int(msg, "position_covariance_type")
+    lat_lon = floats([_float(msg, "latitude"), _float(msg, "longitude")],
+                     what="NavSatFix lat/lon", finite=status >= 0)  # no fix (-1) may carry NaN
+    alt = _float(msg, "altitude")
     if np.isinf(alt):
         raise DecodeError("NavSatFix altitude is infinite")
     cov = _mat(_f(msg, "position_covariance"), 3, "NavSatFix covariance", finite=cov_type != 0)
-    return r.NavSatFix(header_of(msg), status, int(_f(st, "service")), float(lat_lon[0]),
+    return r.NavSatFix(header_of(msg), status, _int(st, "service"), float(lat_lon[0]),
                        float(lat_lon[1]), alt, cov, cov_type)
 
 
 def decode_laserscan(msg: Any) -> r.LaserScan:
     scalars = ("angle_min", "angle_max", "angle_increment", "time_increment", "scan_time",
                "range_min", "range_max")
-    vals = floats([_f(msg, k) for k in scalars], what="LaserScan angles/limits")
-    ranges = np.array(_f(msg, "ranges"), dtype=np.float32).reshape(-1)
-    intens = np.array(_f(msg, "intensities"), dtype=np.float32).reshape(-1)
+    vals = floats([_float(msg, k) for k in scalars], what="LaserScan angles/limits")
+    ranges = _numbers(_f(msg, "ranges"), "LaserScan ranges").astype(np.float32)
+    intens = _numbers(_f(msg, "intensities"), "LaserScan intensities").astype(np.float32)
     if intens.size not in (0, ranges.size):
         raise DecodeError(f"LaserScan has {ranges.size} ranges but {intens.size} intensities")
     return r.LaserScan(header_of(msg), *(float(v) for v in vals), ranges, intens)
 
 
 def decode_jointstate(msg: Any) -> r.JointState:
-    names = tuple(str(n) for n in _f(msg, "name"))
+    names = tuple(_seq(msg, "name"))
+    if not all(isinstance(n, str) for n in names):
+        raise DecodeError("JointState name holds non-strings")
     arrays = [floats(_f(msg, k), what=f"JointState {k}") for k in ("position", "velocity",
                                                                    "effort")]
     for k, a in zip(("position", "velocity", "effort"), arrays):
@@ -328,22 +414,22 @@ def decode_pose_cov(msg: Any) -> r.PoseWithCovariance:
 
 def decode_transform(msg: Any) -> r.Transform:
     tf = _f(msg, "transform")
-    return r.Transform(header_of(msg), str(_f(msg, "child_frame_id")),
+    return r.Transform(header_of(msg), _str(msg, "child_frame_id"),
                        _vec3(_f(tf, "translation"), "Transform translation"),
                        _quat(_f(tf, "rotation"), "Transform rotation"))
 
 
 def decode_tf(msg: Any) -> r.TFMessage:
-    return r.TFMessage(tuple(decode_transform(t) for t in _f(msg, "transforms")))
+    return r.TFMessage(tuple(decode_transform(t) for t in _seq(msg, "transforms")))
 
 
 def decode_path(msg: Any) -> r.Path:
-    return r.Path(header_of(msg), tuple(decode_pose(p) for p in _f(msg, "poses")))
+    return r.Path(header_of(msg), tuple(decode_pose(p) for p in _seq(msg, "poses")))
 
 
 def decode_compressed_msg(msg: Any) -> r.CompressedImage:
-    return r.CompressedImage(header_of(msg), str(_f(msg, "format")),
-                             bytes(raw_bytes(_f(msg, "data"))))
+    return r.CompressedImage(header_of(msg), _str(msg, "format"),
+                             bytes(raw_bytes(_f(msg, "data"), "CompressedImage data")))
 
 
 DECODERS: dict[str, Callable[[Any], object]] = {
@@ -369,14 +455,11 @@ def decode(msgtype: str, msg: Any) -> object:
     """Decode a backend message object of ``msgtype`` into its record.
 
     Raises:
-        DecodeError: unknown type, inconsistent sizes, or invalid (NaN/inf) values.
+        DecodeError: unknown type, a field missing or of the wrong type, inconsistent
+            sizes, or invalid (NaN/inf) values. Anything else is a bug in a decoder and
+            is not caught here.
     """
     fn = DECODERS.get(normalize_msgtype(msgtype))
     if fn is None:
         raise DecodeError(f"message type {msgtype} is not supported")
-    try:
-        return fn(msg)
-    except DecodeError:
-        raise
-    except (AttributeError, TypeError, ValueError) as err:  # malformed object from a backend
-        raise DecodeError(f"{msgtype} cannot be decoded: {err}") from err
+    return fn(msg)

@@ -5,6 +5,13 @@ Containers: ROS 1 ``.bag`` and ROS 2 bag folders (sqlite3 or MCAP storage) via
 the ``mcap_ros1`` / ``mcap_ros2`` decoder factories. The format is detected by
 content (magic bytes, ``metadata.yaml``), not by suffix.
 
+Errors: a damaged container raises :class:`LogFormatError` ("unreadable ... region"
+where reading cannot go on; with the topic and index when one message's bytes cannot
+be deserialised or its values are invalid). Only the exceptions the libraries were
+seen to raise for damaged bytes are caught, and only around the library calls (see
+``MCAP_READ_ERRORS`` and its siblings); anything else, in particular any exception
+from our decoders other than ``DecodeError``, is a bug and propagates.
+
 Example::
 
     with open_log(path) as log:
@@ -16,6 +23,8 @@ Example::
 
 from __future__ import annotations
 
+import contextlib
+import functools
 import heapq
 import importlib
 import itertools
@@ -35,12 +44,12 @@ from mcap.data_stream import ReadDataStream
 from mcap.exceptions import McapError
 from mcap.reader import NonSeekingReader, make_reader
 from mcap.records import MessageIndex
+from mcap.stream_reader import CRCValidationError
 from mcap_ros1.decoder import DecoderFactory as Ros1DecoderFactory
 from mcap_ros2.decoder import DecoderFactory as Ros2DecoderFactory
 from rosbags.highlevel import AnyReader, AnyReaderError
 from rosbags.rosbag1 import ReaderError as Bag1ReaderError
 from rosbags.rosbag2 import ReaderError as Bag2ReaderError
-from rosbags.serde import SerdeError
 
 from formats.decode import DECODERS, DecodeError, decode, normalize_msgtype
 from formats.errors import LogFormatError, UsageError
@@ -54,28 +63,96 @@ ROS1_MAGIC = b"#ROSBAG V2.0\n"
 SQLITE_MAGIC = b"SQLite format 3\x00"
 
 
-def _zstd_errors() -> tuple[type[BaseException], ...]:
-    """zstd error classes of the bindings the readers use (rosbags: ``backports.zstd`` or
-    ``compression.zstd`` on Python >= 3.14; mcap: ``zstandard``)."""
-    found: list[type[BaseException]] = [zstandard.ZstdError]
-    for module in ("backports.zstd", "compression.zstd"):
+def _classes(*names: str) -> tuple[type[BaseException], ...]:
+    """Exception classes by dotted name, skipping those the installed libraries lack.
+
+    For classes of optional bindings and of the libraries' vendored modules: should a
+    release move one, what it raises surfaces as a bug (exit 1), never as bad data.
+    """
+    found: list[type[BaseException]] = []
+    for name in names:
+        module, _, attr = name.rpartition(".")
         try:
-            found.append(importlib.import_module(module).ZstdError)
+            found.append(getattr(importlib.import_module(module), attr))
         except (ImportError, AttributeError):
             continue
     return tuple(found)
 
 
-# what a corrupt or truncated container raises while being read (libraries differ; rosbags
-# asserts on inconsistent ROS 1 chunk records)
-CONTAINER_ERRORS: tuple[type[BaseException], ...] = (AssertionError,
-    McapError, Bag1ReaderError, Bag2ReaderError, AnyReaderError, sqlite3.Error, EOFError,
-    OSError, struct.error, ValueError, RuntimeError, KeyError, IndexError, *_zstd_errors(),
+# What the libraries raise for a damaged log, measured by truncating and flipping bytes of
+# logs in every container we read (MCAP with zstd / lz4 / no compression, with and without
+# CRCs, ros1 and cdr encodings; ROS 1 bags with lz4 / none; ROS 2 bags with MCAP and sqlite3
+# storage). Each tuple is caught around the library calls it names and nowhere else: above
+# all never around our own ``formats.decode.decode``, whose bugs must surface as bugs.
+
+# mcap (``make_reader``, ``get_summary``, ``iter_messages`` / ``NonSeekingReader``,
+# ``MessageIndex.read``) reading a damaged file
+MCAP_READ_ERRORS: tuple[type[BaseException], ...] = (
+    McapError,           # EndOfFile: truncated file or a length past its end;
+                         # RecordLengthLimitExceeded: a flipped record length; InvalidMagic
+    CRCValidationError,  # (a ValueError) chunk CRC mismatch after a flip inside a chunk
+    struct.error,        # data_stream.read2/4/8 on a record cut short
+    UnicodeDecodeError,  # data_stream.read_prefixed_string: a flipped topic/schema/encoding name
+    KeyError,            # iter_messages / _chunks_matching_topics: a channel id the summary
+                         # lacks (flipped id in a message, chunk index or message index)
+    OSError,             # get_summary / iter_messages seeking to a flipped negative offset
+    OverflowError,       # data_stream.read of a flipped length beyond ssize_t
+    MemoryError,         # data_stream.read allocating a flipped huge length
+    zstandard.ZstdError,  # a corrupt zstd chunk
+    RuntimeError,        # lz4.frame.decompress on a corrupt lz4 chunk (LZ4F_decompress failed)
 )
-# what deserialising one message's bytes raises
-PAYLOAD_ERRORS: tuple[type[BaseException], ...] = (
-    SerdeError, AnyReaderError, McapError, struct.error, ValueError, IndexError, KeyError,
-    TypeError, AttributeError,
+# rosbags (``AnyReader`` construction and ``open()``, ``AnyReader.messages``) reading a
+# damaged ROS 1 bag or ROS 2 bag storage
+ROSBAGS_READ_ERRORS: tuple[type[BaseException], ...] = (
+    AnyReaderError,      # open(): rosbag1/rosbag2 ReaderError and type-definition errors
+    Bag1ReaderError,     # messages(): a damaged record header in a ROS 1 chunk
+    Bag2ReaderError,     # messages(): a truncated record in MCAP storage
+    AssertionError,      # rosbag1: read_index_data asserts index record sizes (open());
+                         # messages() asserts a chunk record's time equals its index entry's
+    KeyError,            # rosbag1 messages(): a chunk record names an unknown connection;
+                         # open(): the bag's type definitions name a type they do not define
+                         # (typestore.get_struct), an unknown schema encoding (storage_mcap)
+    UnicodeDecodeError,  # rosbag1 header strings, rosbag2 storage_mcap read_string (open(),
+                         # messages())
+    RuntimeError,        # rosbag1 messages(): lz4.frame.decompress on a corrupt lz4 chunk
+    OverflowError,       # rosbag2 storage_mcap read_exact / skip_exact of a flipped length
+    MemoryError,         # rosbag2 storage_mcap read_exact allocating a flipped huge length
+    struct.error,        # rosbag2 storage_mcap: a record cut short inside a chunk
+    # rosbag2 sqlite3 storage messages(): "database disk image is malformed" (open() wraps
+    # it in a ReaderError); a corrupt zstd chunk in MCAP storage
+    *_classes("apsw.Error", "backports.zstd.ZstdError", "compression.zstd.ZstdError"),
+)
+# building a decoder from an MCAP channel's schema (``DecoderFactory.decoder_for``): the
+# schema text is data, and both ROS decoders parse it with vendored ROS tooling
+MCAP_SCHEMA_ERRORS: tuple[type[BaseException], ...] = (
+    UnicodeDecodeError,  # mcap_ros1 / mcap_ros2 decoder_for: schema bytes that are not UTF-8
+    ValueError,          # mcap_ros2 _dynamic: "Message definition not found" for a flipped name
+    NameError,           # mcap_ros2 rosidl parser: an invalid field / constant name
+    TypeError,           # mcap_ros2 rosidl parser: an invalid type / constant type
+    SyntaxError,         # mcap_ros1 genpy: the Python it generates from the schema does not
+                         # compile (NUL bytes)
+    McapError,           # McapROS1DecodeError / McapROS2DecodeError: the schema lacks its type
+    *_classes(
+        "mcap_ros2._vendor.rosidl_adapter.parser.InvalidSpecification",  # bad field/name
+        "mcap_ros2._vendor.rosidl_adapter.parser.InvalidValue",  # bad constant value
+        "mcap_ros1._vendor.genmsg.base.InvalidMsgSpec",  # bad field / constant line
+        "mcap_ros1._vendor.genmsg.base.MsgGenerationException",  # inconsistent definitions
+        "mcap_ros1._vendor.genmsg.msg_loader.MsgNotFound",  # a type the schema does not define
+    ),
+)
+# calling an MCAP channel's decoder on one message's bytes
+MCAP_PAYLOAD_ERRORS: tuple[type[BaseException], ...] = (
+    struct.error,        # mcap_ros2 _cdr._unpack: a payload cut short / a flipped length
+    UnicodeDecodeError,  # mcap_ros2 _cdr.string_raw: a flipped string
+    ValueError,          # mcap_ros2 CdrReader: an unknown CDR encapsulation kind
+    *_classes("mcap_ros1._vendor.genpy.message.DeserializationError"),  # mcap_ros1: any
+)
+# ``AnyReader.deserialize`` on one message's bytes
+ROSBAGS_PAYLOAD_ERRORS: tuple[type[BaseException], ...] = (
+    AnyReaderError,      # wraps SerdeError: encapsulation, sequence/string length, size
+                         # mismatch, UTF-8 (struct.error / ValueError inside rosbags)
+    KeyError,            # typestore.get_msgdef: the connection's type is missing from the
+                         # bag's (damaged) type definitions
 )
 
 
@@ -161,7 +238,7 @@ class _McapBackend:
         try:
             self._reader = make_reader(self._file, validate_crcs=True)
             self._summary = self._reader.get_summary()
-        except CONTAINER_ERRORS as err:
+        except MCAP_READ_ERRORS as err:
             # No readable footer/summary (e.g. a recording cut short): read the records front to
             # back instead, so everything before the damage is still usable; iteration then
             # stops with a LogFormatError where the file ends.
@@ -170,6 +247,7 @@ class _McapBackend:
             self._reader = None
         self._factories = [Ros2DecoderFactory(), Ros1DecoderFactory()]
         self._decoders: dict[int, Callable[[bytes], Any]] = {}
+        self._no_decoder: dict[int, str] = {}  # channel id -> why its schema is unusable
 
     def close(self) -> None:
         self._file.close()
@@ -178,7 +256,7 @@ class _McapBackend:
         s = self._summary
         if s is None:  # unindexed: scan records (payloads are not deserialised)
             return self._scan_topics()
-        ranges = _mcap_channel_ranges(self._file, s)
+        ranges = _mcap_channel_ranges(self.path, self._file, s)
         stats = s.statistics.channel_message_counts if s.statistics else {}
         out = []
         for cid, ch in sorted(s.channels.items()):
@@ -189,12 +267,27 @@ class _McapBackend:
         return sorted(out, key=lambda t: t.name)
 
     def _records(self, topics: list[str] | None, log_time_order: bool) -> Iterator[Any]:
-        if self._reader is not None:
-            yield from self._reader.iter_messages(topics=topics, log_time_order=log_time_order)
-            return
-        with self.path.open("rb") as f:  # streaming: a fresh pass over the file's records
-            yield from NonSeekingReader(f, validate_crcs=True).iter_messages(
-                topics=topics, log_time_order=False)
+        """The library's ``(schema, channel, message)`` records.
+
+        Raises:
+            LogFormatError: the file cannot be read on from here (damaged, truncated).
+        """
+        with contextlib.ExitStack() as stack:
+            if self._reader is not None:
+                it = self._reader.iter_messages(topics=topics, log_time_order=log_time_order)
+            else:  # streaming: a fresh pass over the file's records
+                f = stack.enter_context(self.path.open("rb"))
+                it = NonSeekingReader(f, validate_crcs=True).iter_messages(
+                    topics=topics, log_time_order=False)
+            while True:
+                try:
+                    record = next(it)
+                except StopIteration:
+                    return
+                except MCAP_READ_ERRORS as err:
+                    raise LogFormatError(self.path, f"unreadable MCAP region: "
+                                                    f"{_describe(err)}") from err
+                yield record
 
     def _scan_topics(self) -> list[TopicInfo]:
         acc: dict[str, list[Any]] = {}
@@ -204,31 +297,44 @@ class _McapBackend:
                 a = acc.setdefault(channel.topic, [schema.name if schema else "", 0, t, t])
                 a[1] += 1
                 a[2], a[3] = min(a[2], t), max(a[3], t)
-        except CONTAINER_ERRORS as err:
+        except LogFormatError:
             if self.cut_short is None or not acc:
-                raise LogFormatError(self.path, f"unreadable MCAP: {_describe(err)}") from err
+                raise
             # topics of the readable part; reading the messages reports the damage
         return [TopicInfo(k, normalize_msgtype(v[0]), v[1], v[2], v[3])
                 for k, v in sorted(acc.items())]
 
     def _decoder(self, schema: Any, channel: Any) -> Callable[[bytes], Any]:
+        """The channel's payload decoder, built from its schema once (a failure, too)."""
         fn = self._decoders.get(channel.id)
-        if fn is None:
-            for factory in self._factories:
-                fn = factory.decoder_for(channel.message_encoding, schema)
-                if fn is not None:
-                    break
-            if fn is None:
-                raise DecodeError(f"no decoder for encoding {channel.message_encoding!r}")
-            self._decoders[channel.id] = fn
-        return fn
+        if fn is not None:
+            return fn
+        if channel.id not in self._no_decoder:
+            try:
+                for factory in self._factories:
+                    fn = factory.decoder_for(channel.message_encoding, schema)
+                    if fn is not None:
+                        self._decoders[channel.id] = fn
+                        return fn
+                self._no_decoder[channel.id] = (
+                    f"no decoder for encoding {channel.message_encoding!r}")
+            except MCAP_SCHEMA_ERRORS as err:
+                name = schema.name if schema is not None else ""
+                self._no_decoder[channel.id] = f"unusable schema {name!r}: {_describe(err)}"
+        raise DecodeError(self._no_decoder[channel.id])
+
+    def _deserialize(self, schema: Any, channel: Any, data: bytes) -> Any:
+        decoder = self._decoder(schema, channel)
+        try:
+            return decoder(data)
+        except MCAP_PAYLOAD_ERRORS as err:
+            raise DecodeError(_describe(err)) from err
 
     def iter_raw(self, topics: set[str] | None) -> Iterator[RawItem]:
-        it = self._records(sorted(topics) if topics else None, log_time_order=True)
-        for schema, channel, message in it:
-            data = message.data
-            yield channel.topic, int(message.log_time), (
-                lambda s=schema, c=channel, d=data: self._decoder(s, c)(d))
+        for schema, channel, message in self._records(sorted(topics) if topics else None,
+                                                      log_time_order=True):
+            yield channel.topic, int(message.log_time), functools.partial(
+                self._deserialize, schema, channel, message.data)
 
 
 class _RosbagsBackend:
@@ -240,7 +346,7 @@ class _RosbagsBackend:
         try:
             self._reader = AnyReader([path])
             self._reader.open()
-        except CONTAINER_ERRORS as err:
+        except ROSBAGS_READ_ERRORS as err:
             raise LogFormatError(path, f"unreadable {_kind(fmt)}: {_describe(err)}") from err
 
     def close(self) -> None:
@@ -269,12 +375,29 @@ class _RosbagsBackend:
         return ranges
 
     def iter_raw(self, topics: set[str] | None) -> Iterator[RawItem]:
+        """Raises LogFormatError where the container cannot be read on."""
         conns = [c for c in self._reader.connections if topics is None or c.topic in topics]
         if not conns:
             return
-        for conn, t_ns, raw in self._reader.messages(connections=conns):
-            yield conn.topic, int(t_ns), (
-                lambda c=conn, d=raw: self._reader.deserialize(d, c.msgtype))
+        it = self._reader.messages(connections=conns)
+        while True:
+            try:
+                conn, t_ns, raw = next(it)
+            except StopIteration:
+                return
+            except ROSBAGS_READ_ERRORS as err:
+                raise LogFormatError(self.path, f"unreadable {_kind(self.fmt)} region: "
+                                                f"{_describe(err)}") from err
+            if not isinstance(t_ns, int):  # sqlite3 storage: a damaged row's timestamp
+                raise LogFormatError(self.path, f"unreadable {_kind(self.fmt)} region: "
+                                                f"message time {t_ns!r} is not an integer")
+            yield conn.topic, t_ns, functools.partial(self._deserialize, raw, conn.msgtype)
+
+    def _deserialize(self, raw: bytes, msgtype: str) -> Any:
+        try:
+            return self._reader.deserialize(raw, msgtype)
+        except ROSBAGS_PAYLOAD_ERRORS as err:
+            raise DecodeError(_describe(err)) from err
 
 
 def _kind(fmt: str) -> str:
@@ -292,13 +415,26 @@ def _merge_range(old: tuple[int | None, int | None] | None,
     return (min(vals), max(vals)) if vals else (None, None)
 
 
-def _mcap_channel_ranges(f: Any, summary: Any) -> dict[int, tuple[int | None, int | None]]:
-    """Exact first/last log time per channel from the chunks' message indexes."""
+def _mcap_channel_ranges(path: Path, f: Any,
+                         summary: Any) -> dict[int, tuple[int | None, int | None]]:
+    """Exact first/last log time per channel from the chunks' message indexes.
+
+    Raises:
+        LogFormatError: an index names an unknown channel, points outside the file or
+            cannot be read.
+    """
+    size = os.fstat(f.fileno()).st_size
     ranges: dict[int, tuple[int | None, int | None]] = {}
     for ci in summary.chunk_indexes:
         for cid, offset in ci.message_index_offsets.items():
+            if cid not in summary.channels or not 0 <= offset <= size - 9:
+                raise LogFormatError(path, f"unreadable index: message index of channel {cid} "
+                                           f"at offset {offset} (file size {size})")
             f.seek(offset + 9)  # opcode (1) + record length (8)
-            idx = MessageIndex.read(ReadDataStream(f))
+            try:
+                idx = MessageIndex.read(ReadDataStream(f))
+            except MCAP_READ_ERRORS as err:
+                raise LogFormatError(path, f"unreadable index: {_describe(err)}") from err
             times = [t for t, _ in idx.records]
             if times:
                 ranges[cid] = _merge_range(ranges.get(cid), [min(times), max(times)])
@@ -306,27 +442,43 @@ def _mcap_channel_ranges(f: Any, summary: Any) -> dict[int, tuple[int | None, in
 
 
 def _ros2_ranges(path: Path) -> dict[str, tuple[int | None, int | None]]:
+    """First/last log time per topic from a ROS 2 bag's storage files (already opened by
+    rosbags, so ``metadata.yaml`` is known to be sound).
+
+    Raises:
+        LogFormatError: a storage file's index or table cannot be read.
+    """
     meta = yaml.safe_load((path / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
     ranges: dict[str, tuple[int | None, int | None]] = {}
     for rel in meta.get("relative_file_paths", []):
         storage = path / rel
         if storage.suffix == ".db3":
-            con = sqlite3.connect(f"file:{storage}?mode=ro", uri=True)
             try:
-                rows = con.execute("SELECT topics.name, MIN(timestamp), MAX(timestamp) FROM "
-                                   "messages JOIN topics ON topics.id = messages.topic_id "
-                                   "GROUP BY topics.name").fetchall()
-            finally:
-                con.close()
+                con = sqlite3.connect(f"file:{storage}?mode=ro", uri=True)
+                try:
+                    rows = con.execute("SELECT topics.name, MIN(timestamp), MAX(timestamp) FROM "
+                                       "messages JOIN topics ON topics.id = messages.topic_id "
+                                       "GROUP BY topics.name").fetchall()
+                finally:
+                    con.close()
+            except sqlite3.Error as err:  # "database disk image is malformed", ...
+                raise LogFormatError(path, f"unreadable index: {_describe(err)}") from err
             for name, lo, hi in rows:
+                if not all(isinstance(v, int) for v in (lo, hi)):  # damaged rows (SQLite
+                    raise LogFormatError(                          # columns are untyped)
+                        path, f"unreadable index: topic {name!r} has message times "
+                              f"{lo!r}..{hi!r}")
                 ranges[name] = _merge_range(ranges.get(name), [lo, hi])
         elif storage.suffix == ".mcap":
             with storage.open("rb") as f:
-                summary = make_reader(f).get_summary()
+                try:
+                    summary = make_reader(f).get_summary()
+                except MCAP_READ_ERRORS as err:
+                    raise LogFormatError(path, f"unreadable index: {_describe(err)}") from err
                 if summary is None:
                     continue
                 names = {cid: ch.topic for cid, ch in summary.channels.items()}
-                for cid, rng in _mcap_channel_ranges(f, summary).items():
+                for cid, rng in _mcap_channel_ranges(path, f, summary).items():
                     ranges[names[cid]] = _merge_range(ranges.get(names[cid]), list(rng))
     return ranges
 
@@ -370,11 +522,9 @@ class Log:
 
     @property
     def topics(self) -> list[TopicInfo]:
+        """Raises LogFormatError when the container's index cannot be read."""
         if self._topics is None:
-            try:
-                self._topics = self._backend.topics()
-            except CONTAINER_ERRORS as err:
-                raise LogFormatError(self.path, f"unreadable index: {_describe(err)}") from err
+            self._topics = self._backend.topics()
         return self._topics
 
     def peek(self, topic: str) -> Any | None:
@@ -388,7 +538,9 @@ class Log:
         try:
             for _, _, deser in self._backend.iter_raw({topic}):
                 return decode(msgtype, deser())
-        except (DecodeError, *PAYLOAD_ERRORS, *CONTAINER_ERRORS):
+        except LogFormatError:  # the container cannot be read up to its first message
+            return None
+        except DecodeError:  # its bytes cannot be deserialised, or its values are invalid
             return None
         return None
 
@@ -453,12 +605,11 @@ class Log:
                 item = next(raw)
             except StopIteration:
                 return
-            except CONTAINER_ERRORS as err:
-                reason = f"unreadable {_kind(self.format)} region: {_describe(err)}"
+            except LogFormatError as err:  # the backend cannot read the container on
                 if not self.skip_bad:
-                    raise LogFormatError(self.path, reason) from err
-                self.read_error = reason
-                log.warning("%s: %s; stopped reading there (--skip-bad)", self.path, reason)
+                    raise
+                self.read_error = err.reason
+                log.warning("%s: %s; stopped reading there (--skip-bad)", self.path, err.reason)
                 return
             topic, log_ns, deser = item
             i = index[topic]
@@ -466,9 +617,11 @@ class Log:
             st = self.stats[topic]
             st.read += 1
             try:
+                # deser(): the library's errors on this message's bytes arrive as DecodeError;
+                # decode(): DecodeError for bad values, anything else is a bug and propagates
                 record = decode(msgtypes[topic], deser())
-            except (DecodeError, *PAYLOAD_ERRORS) as err:
-                reason = str(err) if isinstance(err, DecodeError) else _describe(err)
+            except DecodeError as err:
+                reason = str(err)
                 if not self.skip_bad:
                     raise LogFormatError(self.path, reason, topic=topic, index=i) from err
                 st.bad += 1
