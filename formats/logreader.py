@@ -582,8 +582,9 @@ class Log:
 
         Raises:
             LogFormatError: unsupported message type on a requested topic; an
-                undecodable / invalid message or unreadable container region
-                (unless ``skip_bad``).
+                undecodable / invalid message (a negative header stamp included) or
+                unreadable container region (unless ``skip_bad``): raised after the
+                messages read before the fault have been delivered.
         """
         topic_roles: dict[str, str] = {}
         for role, topic in roles.items():
@@ -620,6 +621,7 @@ class Log:
                 # deser(): the library's errors on this message's bytes arrive as DecodeError;
                 # decode(): DecodeError for bad values, anything else is a bug and propagates
                 record = decode(msgtypes[topic], deser())
+                t_ns = self._t_ns(record, log_ns, topic)
             except DecodeError as err:
                 reason = str(err)
                 if not self.skip_bad:
@@ -627,13 +629,19 @@ class Log:
                 st.bad += 1
                 log.warning("%s: topic %s message #%d skipped: %s", self.path, topic, i, reason)
                 continue
-            yield Message(topic_roles[topic], topic, i, self._t_ns(record, log_ns, topic),
-                          log_ns, record), log_ns
+            yield Message(topic_roles[topic], topic, i, t_ns, log_ns, record), log_ns
 
     def _t_ns(self, record: Any, log_ns: int, topic: str) -> int:
+        """The message's time; ``DecodeError`` for a negative header stamp (a bad value)."""
         if self.time_source == "log":
             return log_ns
+        stamps = [tf.header.stamp_ns for tf in record.transforms] \
+            if isinstance(record, TFMessage) else []
+        if any(s < 0 for s in stamps):
+            raise DecodeError(f"negative transform stamp {min(stamps)} ns")
         stamp = _record_stamp(record)
+        if stamp is not None and stamp < 0:
+            raise DecodeError(f"negative header stamp {stamp} ns")
         if stamp is None:
             return log_ns
         if stamp == 0:
@@ -652,12 +660,19 @@ class Log:
         # last delivered time per (topic, child frame); child "" for non-TF topics
         last_t: dict[tuple[str, str], int] = {}
         warned: set[tuple[str, str]] = set()
-        for m, log_ns in self._decoded(topic_roles, msgtypes):
-            heapq.heappush(heap, (m.t_ns, next(seq), log_ns, m))
-            while heap and heap[0][2] <= log_ns - self.reorder_window_ns:
+        try:
+            for m, log_ns in self._decoded(topic_roles, msgtypes):
+                heapq.heappush(heap, (m.t_ns, next(seq), log_ns, m))
+                while heap and heap[0][2] <= log_ns - self.reorder_window_ns:
+                    out = self._release(heapq.heappop(heap)[3], last_t, warned)
+                    if out is not None:
+                        yield out
+        except LogFormatError:
+            while heap:  # a fault: what was read before it is still delivered, then reported
                 out = self._release(heapq.heappop(heap)[3], last_t, warned)
                 if out is not None:
                     yield out
+            raise
         while heap:
             out = self._release(heapq.heappop(heap)[3], last_t, warned)
             if out is not None:

@@ -203,9 +203,7 @@ def run_pipeline(spec: registry.PipelineSpec, log_path: Path, cfg: Any, options:
                                       unit="msg"):
                         try:
                             used = _feed(m, runner, frames, gt)
-                        except DataError as err:
-                            if isinstance(err, PipelineError) and not log_kwargs["skip_bad"]:
-                                raise
+                        except DataError as err:  # bad values (or a message the pipeline cannot take)
                             if not log_kwargs["skip_bad"]:
                                 raise LogFormatError(log_path, str(err), topic=m.topic,
                                                      index=m.index) from err
@@ -219,17 +217,17 @@ def run_pipeline(spec: registry.PipelineSpec, log_path: Path, cfg: Any, options:
                 read_error = getattr(log, "read_error", None)
                 try:
                     result = runner.result()
-                except PipelineError:
+                except PipelineError as err:
                     if error is not None:
                         raise error from None
-                    raise
+                    raise PipelineError(f"{log_path}: {err}") from None
                 if not any(len(t) for t in result.trajectories.values()):
                     raise error or PipelineError(  # nothing to write
-                        result.failed or f"{spec.name}: no poses were estimated")
+                        f"{log_path}: {result.failed or f'{spec.name}: no poses were estimated'}")
                 if error is None and (result.failed or result.degraded):
                     status = "degraded"
                     if result.failed:
-                        error = PipelineError(result.failed)
+                        error = PipelineError(f"{log_path}: {result.failed}")
                 manifest = {
                     "status": status,
                     "error": None if error is None else str(error) or type(error).__name__,

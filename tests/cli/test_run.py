@@ -497,7 +497,7 @@ def test_corrupt_depth_message_writes_a_partial_result(corrupt_log: Path, short_
     part = (out / "trajectory_iekf.tum").read_text().splitlines()
     full = (short_iekf / "trajectory_iekf.tum").read_text().splitlines()
     n_header = sum(ln.startswith("#") for ln in full)
-    assert n_header < len(part) < n_header + 12  # some scans, none from #12 on
+    assert len(part) == n_header + 12  # every scan before #12 (the reorder window is flushed)
     assert part == full[: len(part)]  # what was processed equals the complete run's start
     t_ns, _, _ = read_covariances(out / "covariance_iekf.npz")
     assert len(t_ns) == len(part) - n_header

@@ -305,3 +305,34 @@ def test_fuzz_damaged_bytes_are_data_errors(tmp_path, fmt, kw, name):
             outcomes[got] = outcomes.get(got, 0) + 1
     assert sum(outcomes.values()) == 2 * FUZZ_CASES_PER_CONTAINER
     assert len(outcomes) > 2, outcomes  # the campaign did damage something
+
+
+def test_a_fault_delivers_what_was_read_before_it(tmp_path):
+    """A bad message after 0.5 s of good ones: the reorder window (1 s) still holds those when the
+    fault is read; they are delivered before the error, not lost with it."""
+    from formats import records as r
+    from formats.errors import LogFormatError
+    from formats.logreader import open_log
+    from formats.logwriter import LogWriter
+
+    from formats.encode import encode_record
+
+    path = tmp_path / "t.mcap"
+    with LogWriter(path, "mcap") as w:
+        for i in range(60):
+            t_ns = 1_000_000_000 + i * 10_000_000  # 100 Hz
+            pose = r.Pose(r.Header(t_ns, "world"), np.zeros(3), np.array([0, 0, 0, 1.0]))
+            if i == 50:  # a negative header stamp (int32 seconds): a bad value
+                msgtype, fields = encode_record(pose)
+                fields["header"]["stamp"]["sec"] = -3
+                w.write_fields("/mocap/pose", msgtype, fields, t_ns)
+            else:
+                w.write("/mocap/pose", pose, t_ns)
+    got = []
+    with open_log(path) as log, pytest.raises(LogFormatError, match=r"message #50: negative header"):
+        for m in log.messages({"ground_truth": "/mocap/pose"}):
+            got.append(m.index)
+    assert got == list(range(50))
+    with open_log(path, skip_bad=True) as log:
+        got = [m.index for m in log.messages({"ground_truth": "/mocap/pose"})]
+        assert got == [i for i in range(60) if i != 50] and log.stats["/mocap/pose"].bad == 1
