@@ -9,10 +9,70 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass
 
+from pipelines.common.checks import (
+    Rule,
+    check_fields,
+    choice,
+    config_error,
+    integer,
+    number,
+    optional,
+)
+
+MAX_RADIUS_PX = 100  # a 201x201-pixel window is already far wider than any plane patch of a scan
+_RADIUS_NOTE = f"at most {MAX_RADIUS_PX} px: wider windows only cost memory"
+
+# What every IcpConfig field must hold (its docstring gives meaning and units); cross-field rules
+# are in IcpConfig.__post_init__.
+ICP_RULES: dict[str, Rule] = {
+    "n_pairs": integer(ge=1),
+    "n_buckets": integer(ge=1),
+    "sampling": choice("normal_space", "uniform"),
+    "candidate_factor": integer(ge=1),
+    "edge_jump_rel": number(ge=0),
+    "edge_jump_abs_m": number(ge=0),
+    "edge_radius_px": integer(ge=0, le=MAX_RADIUS_PX, note=_RADIUS_NOTE),
+    "normal_radius_px": integer(ge=1, le=MAX_RADIUS_PX,
+                                note="a plane fit needs at least a 3x3 window; " + _RADIUS_NOTE),
+    "normal_min_points": integer(ge=3, note="a plane needs 3 points"),
+    "min_range_m": number(ge=0),
+    "max_range_m": number(gt=0),
+    "reject_distance_m": number(gt=0),
+    "reject_normal_angle_deg": number(gt=0, le=90,
+                                      note="the test ignores the normals' sign: 90 keeps every pair"),
+    "max_iterations": integer(ge=1),
+    "stop_rotation_rad": optional(number(gt=0)),
+    "stop_translation_m": optional(number(gt=0)),
+    "min_pairs": integer(ge=1),
+    "kdtree_workers": integer(ge=1, le=1024, also=(-1,), note="threads; -1 = all cores"),
+    "covariance_method": choice("eq14", "hessian"),
+    "delta_m": number(gt=0),
+    "sigma_m": number(gt=0),
+    "degeneracy_rel_eig": number(ge=0, lt=1),
+    "weak_rel_eig": optional(number(ge=0)),
+    "unobservable_variance": number(gt=0),
+    "map_voxel_m": number(gt=0),
+    "novelty_distance_m": number(gt=0),
+    "novelty_fraction": number(ge=0, le=1),
+    "sigma_mu_x_mps": number(ge=0),
+    "sigma_omega_z_radps": number(ge=0),
+    "off_axis_ratio": number(ge=0),
+    "odometry_rate_hz": number(gt=0),
+    "cv_sigma_omega_radps": number(ge=0),
+    "cv_sigma_mu_mps": number(ge=0),
+    "kappa1_counts_per_m": number(gt=0),
+    "kappa2_track_m": number(gt=0),
+    "transition": choice("expm", "first_order"),
+}
+
 
 @dataclass(frozen=True)
 class IcpConfig:
     """Parameters of preprocessing, ICP, its covariance, the map and the filters.
+
+    Every field is checked on construction (:data:`ICP_RULES`, plus ``max_range_m >
+    min_range_m``, ``normal_min_points`` at most the window's pixels, ``min_pairs`` and
+    ``n_buckets`` at most ``n_pairs``): a bad value is a ``ConfigError`` naming ``icp.KEY``.
 
     Attributes (units in names; "None" disables an option):
         n_pairs: points selected from each scan by normal-space sampling (paper: 3000).
@@ -107,23 +167,19 @@ class IcpConfig:
     transition: str = "expm"
 
     def __post_init__(self) -> None:
-        from formats.errors import ConfigError
-
-        if self.sampling not in ("normal_space", "uniform"):
-            raise ConfigError(f"icp.sampling: expected 'normal_space' or 'uniform', got {self.sampling!r}")
-        if self.covariance_method not in ("eq14", "hessian"):
-            raise ConfigError(
-                f"icp.covariance_method: expected 'eq14' or 'hessian', got {self.covariance_method!r}"
-            )
-        if self.transition not in ("expm", "first_order"):
-            raise ConfigError(f"icp.transition: expected 'expm' or 'first_order', got {self.transition!r}")
-        for name in ("n_pairs", "n_buckets", "max_iterations", "min_pairs", "candidate_factor"):
-            if getattr(self, name) < 1:
-                raise ConfigError(f"icp.{name}: must be >= 1, got {getattr(self, name)}")
-        for name in ("reject_distance_m", "delta_m", "sigma_m", "map_voxel_m", "kappa1_counts_per_m",
-                     "kappa2_track_m", "odometry_rate_hz", "unobservable_variance"):
-            if not getattr(self, name) > 0:
-                raise ConfigError(f"icp.{name}: must be > 0, got {getattr(self, name)}")
+        check_fields(self, ICP_RULES, "icp.")
+        if not self.max_range_m > self.min_range_m:
+            raise config_error("icp.max_range_m", f"must be > icp.min_range_m ({self.min_range_m:g}), "
+                                                  f"got {self.max_range_m:g}")
+        window = (2 * self.normal_radius_px + 1) ** 2
+        if self.normal_min_points > window:
+            raise config_error("icp.normal_min_points",
+                               f"must be <= {window}, the pixels of the (2·icp.normal_radius_px + 1)² "
+                               f"window, got {self.normal_min_points}")
+        for name in ("min_pairs", "n_buckets"):
+            if getattr(self, name) > self.n_pairs:
+                raise config_error(f"icp.{name}", f"must be <= icp.n_pairs ({self.n_pairs}), "
+                                                  f"got {getattr(self, name)}")
 
     @classmethod
     def paper(cls) -> IcpConfig:

@@ -96,23 +96,29 @@ class IcpRunConfig:
     scan_workers: int = 1
 
     def __post_init__(self) -> None:
-        if self.scan_workers not in (0, 1):
-            raise ConfigError(f"scan_workers: expected 0 or 1, got {self.scan_workers!r}")
-        if self.odometry not in ODOMETRY_SOURCES:
-            raise ConfigError(f"odometry: expected one of {list(ODOMETRY_SOURCES)}, got {self.odometry!r}")
-        if self.camera_extrinsic not in ("auto", "tf", "config"):
-            raise ConfigError(f"camera_extrinsic: expected 'auto', 'tf' or 'config', got {self.camera_extrinsic!r}")
-        if not self.body_frame:
-            raise ConfigError("body_frame: must not be empty")
-        if self.aggregate_map not in ("auto", "always", "never"):
-            raise ConfigError(f"aggregate_map: expected 'auto', 'always' or 'never', got {self.aggregate_map!r}")
-        if not self.yaw_search_step_deg > 0:
-            raise ConfigError(f"yaw_search_step_deg: must be > 0, got {self.yaw_search_step_deg}")
-        if self.prealign not in ("shared", "per_filter"):
-            raise ConfigError(f"prealign: expected 'shared' or 'per_filter', got {self.prealign!r}")
-        for name in ("initial_sigma_rot_rad", "initial_sigma_yaw_rad", "initial_sigma_pos_m"):
-            if not getattr(self, name) > 0:
-                raise ConfigError(f"{name}: must be > 0, got {getattr(self, name)}")
+        from pipelines.common import checks as rules
+
+        positive = rules.number(gt=0)
+        rules.check_fields(self, {
+            "icp": rules.Rule("config", cls=IcpConfig),
+            "odometry": rules.choice(*ODOMETRY_SOURCES),
+            "use_imu_gyro": rules.Rule("bool"),
+            "prealign": rules.choice("shared", "per_filter"),
+            "initial_sigma_rot_rad": positive,
+            "initial_sigma_yaw_rad": positive,
+            "initial_sigma_pos_m": positive,
+            "initial_yaw_error_deg": rules.number(ge=-180, le=180),
+            "initial_position_error_m": rules.vector(3),
+            "initial_pose_xyz_rpy": rules.vector(6),
+            "camera_xyz_rpy": rules.vector(6),
+            "camera_extrinsic": rules.choice("auto", "tf", "config"),
+            "body_frame": rules.Rule("text"),
+            "aggregate_map": rules.choice("auto", "always", "never"),
+            "yaw_search_sigma_deg": rules.optional(rules.number(ge=0)),
+            "yaw_search_step_deg": rules.number(gt=0, le=180),
+            "seed": rules.integer(ge=0, note="NumPy seeds are non-negative"),
+            "scan_workers": rules.choice(0, 1),
+        })
 
     @classmethod
     def paper(cls) -> IcpRunConfig:
@@ -357,7 +363,7 @@ class IcpLocalizer:
         self.counts["scans"] += 1
         if self.map is None:
             self._build_map(xyz, index)
-            for name, f in self.filters.items():
+            for name in self.filters:
                 self._record(name, t_ns)
             self.diagnostics.append(self._map_diag(t_ns, xyz))
             return

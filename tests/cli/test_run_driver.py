@@ -127,8 +127,10 @@ def deadreckon():
 
 
 def circle_messages(bad_index: int | None = None) -> list[tuple[str, int, Any]]:
-    """Odometry and mocap at 50 Hz, and 2 kB filler images (so an MCAP has many chunks)."""
+    """Odometry and mocap at 50 Hz, and 20 kB filler images of random (incompressible) bytes, so
+    an MCAP has many chunks."""
     msgs = []
+    rng = np.random.default_rng(0)
     t_s = np.arange(N) / RATE_HZ
     xs, ys, yaws = truth(t_s)
     cov = np.eye(6) * 1e-4
@@ -141,7 +143,7 @@ def circle_messages(bad_index: int | None = None) -> list[tuple[str, int, Any]]:
         msgs.append(("/mocap/pose", t_ns, r.Pose(r.Header(t_ns, "world"),
                                                  np.array([xs[i], ys[i], 0.0]), quat_yaw(yaws[i]))))
         msgs.append(("/camera/image/compressed", t_ns,
-                     r.CompressedImage(r.Header(t_ns, "cam"), "raw", bytes(2000))))
+                     r.CompressedImage(r.Header(t_ns, "cam"), "raw", rng.bytes(20_000))))
     return msgs
 
 
