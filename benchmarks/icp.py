@@ -118,10 +118,10 @@ def scan_inputs(log_path: Path, n_scans: int, cfg: Any, seed: int) -> list[dict[
     """Sampled scan points with normals, true sensor pose and a perturbed initial guess per scan."""
     from formats.decode import depth_to_cloud
     from formats.logreader import open_log
-    from pipelines import lie
-    from pipelines.icp.preprocess import select_scan_points
     from formats.poses import pose_matrix
+    from pipelines import lie
     from pipelines.common.frames import FrameTree
+    from pipelines.icp.preprocess import select_scan_points
 
     rng = np.random.default_rng(seed)
     tf, info, gt, depths = FrameTree(), None, {}, []

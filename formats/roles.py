@@ -53,7 +53,6 @@ from dataclasses import dataclass
 from typing import Any, Protocol
 
 from formats import records as r
-from formats.encode import DEPTH_ENCODINGS
 from formats.errors import TopicError
 from formats.poses import POSE_MSGTYPES
 

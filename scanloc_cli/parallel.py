@@ -52,7 +52,7 @@ def run_jobs(jobs: Sequence[Job]) -> list[Path]:
     return [Path(p) for p in payload] + rest
 
 
-def _child(job: Job, send: "multiprocessing.connection.Connection", parent_pid: int) -> None:
+def _child(job: Job, send: multiprocessing.connection.Connection, parent_pid: int) -> None:
     from pipelines.common.procs import become_worker
 
     become_worker(parent_pid)

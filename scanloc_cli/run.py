@@ -28,7 +28,7 @@ import shlex
 import sys
 import time
 from collections.abc import Callable
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
@@ -40,7 +40,6 @@ from pipelines import registry
 from scanloc_cli.config import resolve_config
 from scanloc_cli.options import PipelineChoice, log_options, open_log_kwargs
 from scanloc_cli.progress import progress
-
 
 # --- the command: its pipeline options and help come from the registry ------------------------
 
@@ -129,7 +128,7 @@ def run(log_path: Path, pipeline: str, config_file: Path | None, preset: str,
     spec = registry.get(pipeline)
     options = _own_options(spec, params)
     started = time.perf_counter()
-    started_utc = datetime.now(timezone.utc).isoformat(timespec="seconds")
+    started_utc = datetime.now(UTC).isoformat(timespec="seconds")
     cfg = resolve_config(pipeline, config_file, sets, preset)
     created_by = "scanloc " + " ".join(shlex.quote(a) for a in sys.argv[1:]) if sys.argv else None
     inputs = tuple(v for v in (config_file, *options.values()) if isinstance(v, Path))
@@ -353,7 +352,6 @@ def write_plots(plot_dir: Path, ground_truth: Any, trajs: dict, formats: tuple[s
     (``scanloc_cli.parallel``): the overhead view and the pipeline's first figure in one
     process, its other figures and the time series in the other."""
     from formats.plots.common import plot_poses
-
     from scanloc_cli.parallel import run_jobs
 
     plot_dir.mkdir(parents=True, exist_ok=True)

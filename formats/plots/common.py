@@ -18,7 +18,7 @@ from formats.records import Trajectory  # noqa: E402
 GT_STYLE = {"color": "black", "linestyle": "--", "linewidth": 1.2, "label": "ground truth"}
 
 
-def save_figure(fig: "plt.Figure", path: Path, formats: tuple[str, ...] = ("png", "pdf")) -> list[Path]:
+def save_figure(fig: plt.Figure, path: Path, formats: tuple[str, ...] = ("png", "pdf")) -> list[Path]:
     """Write ``fig`` as ``path.with_suffix('.png')`` (and ``.pdf``) atomically; closes it."""
     from formats.atomic import atomic_write_bytes
 

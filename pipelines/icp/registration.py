@@ -172,7 +172,7 @@ def register(
     x = np.zeros(6)
     it = 0
     nearest = _NearestMapPoints(target, cfg.reject_distance_m, cfg.kdtree_workers)
-    for it in range(1, cfg.max_iterations + 1):
+    for it in range(1, cfg.max_iterations + 1):  # noqa: B007 - `it` is reported after the loop
         R, t = T[:3, :3], T[:3, 3]
         idx, found = nearest.query(q @ R.T + t)
         idx = idx[found]

@@ -48,8 +48,14 @@ from pipelines.common.rows import RowsFactory
 from pipelines.common.startup import StartHold
 from pipelines.icp import inputs
 from pipelines.icp.localizer import (
-    FILTERS, DiagnosticsTable, FilterTrack, IcpLocalizer, IcpRunConfig, pose_from_xyz_rpy,
-    prepare_scan, scan_seed,
+    FILTERS,
+    DiagnosticsTable,
+    FilterTrack,
+    IcpLocalizer,
+    IcpRunConfig,
+    pose_from_xyz_rpy,
+    prepare_scan,
+    scan_seed,
 )
 from pipelines.icp.map import IcpMap
 from pipelines.icp.worker import Pending, ScanWorker

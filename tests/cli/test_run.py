@@ -30,7 +30,6 @@ from formats.encode import encode_record
 from formats.logreader import open_log
 from formats.logwriter import LogWriter
 from formats.manifest import strip_volatile
-from formats.records import Trajectory
 from formats.tum import read_tum
 from pipelines.simulation import indoor
 from scanloc_cli.main import cli

@@ -11,7 +11,7 @@ from scipy.spatial.transform import Rotation
 from formats.errors import DataError, FileFormatError, UsageError
 from formats.groundtruth import read_ground_truth, sniff_format
 from formats.logwriter import LogWriter
-from formats.records import Header, Odometry, Pose, TFMessage, Transform, Trajectory
+from formats.records import Header, Odometry, Pose, TFMessage, Trajectory, Transform
 from formats.tum import write_tum
 from tests.evaluation.conftest import make_traj
 

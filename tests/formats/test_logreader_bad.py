@@ -6,7 +6,6 @@ import re
 
 import numpy as np
 import pytest
-
 from mcap.reader import make_reader
 
 from formats import records as r

@@ -38,7 +38,7 @@ def test_failed_write_leaves_nothing(tmp_path, container, kit):
     with pytest.raises(ZeroDivisionError):
         with LogWriter(target, fmt, **kwargs) as w:
             w.write("/odom", kit.one_of_each(5, np.random.default_rng(0))["/odom"])
-            1 / 0
+            raise ZeroDivisionError("a failure inside the block")
     assert list(tmp_path.iterdir()) == []
 
 

@@ -10,10 +10,9 @@ from scipy.spatial.transform import Rotation
 
 from formats import records as r
 from formats.errors import PipelineError
+from pipelines.common.frames import FrameTree
 from pipelines.icp.localizer import IcpRunConfig
 from pipelines.icp.map import IcpMap
-from formats.poses import pose_matrix
-from pipelines.common.frames import FrameTree
 from pipelines.icp.runner import IcpRun, choose_odometry
 from pipelines.simulation import indoor
 
