@@ -29,7 +29,7 @@ def config() -> None:
 
 
 @config.command("show")
-@click.argument("pipeline", type=PipelineChoice())
+@click.argument("pipeline", type=PipelineChoice(), metavar="PIPELINE")
 @click.option("--config", "config_file", type=click.Path(exists=True, dir_okay=False, path_type=Path),
               help="TOML/YAML/JSON file of overrides.")
 @click.option("--preset", default="default", show_default=True, help="Starting parameter set (e.g. 'paper').")

@@ -28,7 +28,7 @@ def describe(spec: registry.PipelineSpec) -> dict[str, Any]:
 
 
 @click.command("pipelines")
-@click.argument("name", required=False, type=PipelineChoice())
+@click.argument("name", required=False, type=PipelineChoice(), metavar="[NAME]")
 @click.option("--log", "log_path", type=click.Path(path_type=Path),
               help="Also show which topic of this log each role would take.")
 @click.option("--json", "as_json", is_flag=True, help="Print JSON instead of text.")
