@@ -348,6 +348,9 @@ class _RosbagsBackend:
             self._reader.open()
         except ROSBAGS_READ_ERRORS as err:
             raise LogFormatError(path, f"unreadable {_kind(fmt)}: {_describe(err)}") from err
+        # an sqlite3 storage file cut short still opens and lists its topics: its header's page
+        # count tells (reading stops with an error where the pages end)
+        self.cut_short: str | None = _sqlite_cut_short(path) if fmt == "ros2" else None
 
     def close(self) -> None:
         self._reader.close()
@@ -398,6 +401,22 @@ class _RosbagsBackend:
             return self._reader.deserialize(raw, msgtype)
         except ROSBAGS_PAYLOAD_ERRORS as err:
             raise DecodeError(_describe(err)) from err
+
+
+def _sqlite_cut_short(bag: Path) -> str | None:
+    """Why a ROS 2 bag's sqlite3 storage file is shorter than its header says, else None."""
+    for db in sorted(bag.glob("*.db3")):
+        with db.open("rb") as f:
+            header = f.read(100)
+        if len(header) < 100:
+            return f"{db.name}: {len(header)} bytes, shorter than an sqlite3 header"
+        page_size = int.from_bytes(header[16:18], "big")
+        page_size = 65536 if page_size == 1 else page_size
+        pages = int.from_bytes(header[28:32], "big")  # valid when the change counters agree
+        if header[24:28] == header[92:96] and pages and db.stat().st_size < pages * page_size:
+            return (f"{db.name} is cut short: {db.stat().st_size} bytes, its header says "
+                    f"{pages * page_size}")
+    return None
 
 
 def _kind(fmt: str) -> str:

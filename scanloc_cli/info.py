@@ -88,5 +88,5 @@ def info(log_path: Path, as_json: bool, **params: Any) -> None:
         damage = log.damage
     click.echo(json.dumps(doc, indent=2) if as_json else _table(doc))
     if damage is not None:  # the table shows the readable part; the exit code says it is damaged
-        raise LogFormatError(log_path, f"index unreadable ({damage}); the topics above are "
-                                       "those of the readable part")
+        raise LogFormatError(log_path, f"damaged ({damage}); the topics above are those of "
+                                       "the readable part or of the index")

@@ -177,3 +177,17 @@ def test_debug_interrupt_keeps_exit_130_and_shows_the_traceback(tmp_path):
     res = subprocess.run([sys.executable, "-c", FAULT.format(exc="KeyboardInterrupt()"),
                           "--debug", "info", str(good)], capture_output=True, text=True, timeout=120)
     assert res.returncode == 130 and "Traceback" in res.stderr and "KeyboardInterrupt" in res.stderr
+
+
+def test_info_on_a_cut_sqlite3_bag_exits_3(tmp_path: Path) -> None:
+    bag = tmp_path / "bag"
+    with LogWriter(bag, "ros2", ros2_storage="sqlite3") as w:
+        for i in range(50):
+            w.write("/mocap/pose", r.Pose(r.Header(1000 + i, "world"), np.zeros(3),
+                                          np.array([0, 0, 0, 1.0])))
+    db = next(bag.glob("*.db3"))
+    db.write_bytes(db.read_bytes()[:-7])
+    res = CliRunner().invoke(cli, ["info", str(bag)])
+    assert res.exit_code == 3 and "/mocap/pose" in res.output  # the table, then the error
+    assert res.output.strip().splitlines()[-1].startswith("scanloc: error: ")
+    assert "cut short" in res.output

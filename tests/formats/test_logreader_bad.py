@@ -180,3 +180,16 @@ def test_bad_options(tmp_path):
     p = _poses(tmp_path / "o.mcap", n=1)
     with pytest.raises(UsageError, match="time source"):
         open_log(p, time_source="wall")
+
+
+@pytest.mark.parametrize("cut", [7, 300])
+def test_sqlite3_storage_cut_by_a_few_bytes_is_damage(tmp_path, cut):
+    """It still opens and lists its topics; the header's page count shows the cut, and reading
+    stops with a data error after what the intact pages hold."""
+    p = _poses(tmp_path / "s", "ros2", n=50, ros2_storage="sqlite3")
+    with open_log(p) as log:
+        assert log.damage is None
+    db = _storage(p)
+    db.write_bytes(db.read_bytes()[:-cut])
+    with open_log(p) as log:
+        assert log.damage is not None and "cut short" in log.damage and db.name in log.damage
