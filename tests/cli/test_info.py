@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -143,6 +144,7 @@ def test_info_does_not_decode_payloads(tmp_path, monkeypatch, fmt, kw, name):
 
 FAULT = """
 import sys
+from pathlib import Path
 import formats.logreader as logreader
 from scanloc_cli.main import cli
 
