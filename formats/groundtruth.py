@@ -162,8 +162,12 @@ def read_kitti(path: PathLike, *, times: PathLike | None = None, rate_hz: float 
             raise FileFormatError(tpath, f"{len(t_s)} stamps for {len(M)} poses in {path}")
         t_ns = np.array([round(t * NS_PER_S) for t in t_s], dtype=np.int64)
     else:
-        if not rate_hz or rate_hz <= 0:
-            raise UsageError(f"--gt-rate must be positive, got {rate_hz}")
+        if not rate_hz or not rate_hz > 0 or not np.isfinite(rate_hz):
+            raise UsageError(f"--gt-rate must be a positive finite number, got {rate_hz}")
+        span_ns = (len(M) - 1) * (NS_PER_S / rate_hz)
+        if span_ns + abs(int(start_ns)) >= 2**63:
+            raise UsageError(f"--gt-rate {rate_hz:g}: {len(M)} poses would span "
+                             f"{span_ns / NS_PER_S:.3g} s, beyond the int64 nanosecond stamps")
         t_ns = np.round(np.arange(len(M)) * (NS_PER_S / rate_hz)).astype(np.int64)
     if not np.isfinite(M).all():
         i = int(np.flatnonzero(~np.isfinite(M).all(axis=(1, 2)))[0])

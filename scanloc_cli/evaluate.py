@@ -11,6 +11,7 @@ import numpy as np
 
 from formats.errors import BoundViolation, DataError, UsageError
 from formats.records import Trajectory
+from scanloc_cli.options import FiniteFloat
 
 JSON_FORMAT = "scanloc.eval"
 JSON_VERSION = 1
@@ -18,11 +19,20 @@ JSON_VERSION = 1
 ALIGNED_PREFIXES = ("ape_", "rpe_", "kitti_", "rms_", "final_")
 
 
+# largest |seconds| a clock flag (--t-offset, --gt-start) may shift stamps by: int64
+# nanoseconds reach 9.2e9 s, epoch stamps are ~1.7e9 s today
+MAX_ABS_SHIFT_S = 4e9
+
+
 @dataclass(frozen=True, slots=True)
 class Estimate:
     name: str
     source: str
     traj: Trajectory
+    files: tuple[Path, ...] = ()  # every file read for it (trajectory, covariances)
+    status: str | None = None  # the run's manifest status (complete, partial, ...), if any
+    error: str | None = None  # the run's manifest error, if any
+    argument: str = ""  # the ESTIMATE argument it comes from (a folder gives several)
 
 
 def _attach_covariances(traj: Trajectory, cov_path: Path) -> Trajectory:
@@ -36,22 +46,54 @@ def _attach_covariances(traj: Trajectory, cov_path: Path) -> Trajectory:
     return replace(traj, cov=cov, cov_order=order, cov_frame=str(meta.get("frame", "body")))
 
 
+def run_status(folder: Path) -> tuple[str | None, str | None, str | None]:
+    """``(status, error, problem)`` of the ``scanloc run`` output folder ``folder``.
+
+    ``status`` and ``error`` are the manifest's (``complete``, ``partial``, ``degraded``; the
+    error that stopped or degraded the run); all ``None`` without a ``manifest.json``.
+    ``problem`` says why an existing manifest could not be read (the run's status is then
+    unknown); the manifest is never needed for the evaluation itself.
+    """
+    import json
+
+    path = folder / "manifest.json"
+    if not path.is_file():
+        return None, None, None
+    try:
+        doc = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, ValueError) as err:
+        return None, None, f"{path}: not a readable run manifest ({err}); its status is unknown"
+    if not isinstance(doc, dict) or not isinstance(doc.get("status"), str):
+        return None, None, f"{path}: no run status in this manifest; its status is unknown"
+    error = doc.get("error")
+    return doc["status"], error if isinstance(error, str) else None, None
+
+
 def _tum_estimate(path: Path) -> Estimate:
     from formats.groundtruth import check_trajectory
     from formats.tum import read_tum
 
     traj = check_trajectory(read_tum(path), path)
     name = path.stem.removeprefix("trajectory_")
-    for suffix in (".npz", ".csv"):
-        cov_path = path.with_name(f"covariance_{name}{suffix}")
-        if path.stem.startswith("trajectory_") and cov_path.is_file():
-            traj = _attach_covariances(traj, cov_path)
-            break
-    return Estimate(name, str(path), traj)
+    files = [path]
+    status = error = None
+    if path.stem.startswith("trajectory_"):  # a file of a scanloc run folder
+        for suffix in (".npz", ".csv"):
+            cov_path = path.with_name(f"covariance_{name}{suffix}")
+            if cov_path.is_file():
+                traj = _attach_covariances(traj, cov_path)
+                files.append(cov_path)
+                break
+        status, error, _ = run_status(path.parent)
+    return Estimate(name, str(path), traj, tuple(files), status, error)
 
 
 def load_estimates(sources: tuple[str, ...]) -> list[Estimate]:
-    """Expand ESTIMATE arguments: output folders, TUM files and ``LOG:/topic``."""
+    """Expand ESTIMATE arguments: output folders, TUM files and ``LOG:/topic``.
+
+    A ``scanloc run`` folder (or a ``trajectory_NAME.tum`` in one) carries the run's
+    manifest ``status`` and ``error`` in :attr:`Estimate.status` / :attr:`Estimate.error`.
+    """
     from formats.groundtruth import is_log, read_log_trajectory, split_log_topic
 
     out: list[Estimate] = []
@@ -64,20 +106,120 @@ def load_estimates(sources: tuple[str, ...]) -> list[Estimate]:
             if topic is None:
                 raise UsageError(f"{path}: a log estimate needs a topic: {path}:/topic")
             out.append(Estimate(topic.strip("/").replace("/", "_"), src,
-                                read_log_trajectory(path, topic, role="odom")))
+                                read_log_trajectory(path, topic, role="odom"), (path,),
+                                argument=src))
         elif path.is_dir():
             files = sorted(path.glob("trajectory_*.tum"))
             if not files:
                 raise UsageError(f"{path}: no trajectory_*.tum in this folder")
-            out += [_tum_estimate(f) for f in files]
+            out += [replace(_tum_estimate(f), argument=src) for f in files]
         else:
-            out.append(_tum_estimate(path))
+            out.append(replace(_tum_estimate(path), argument=src))
     seen: dict[str, int] = {}
     named = []
     for e in out:  # unique names: a second "iekf" becomes "iekf#2"
         seen[e.name] = seen.get(e.name, 0) + 1
         named.append(e if seen[e.name] == 1 else replace(e, name=f"{e.name}#{seen[e.name]}"))
     return named
+
+
+def _idents(path: Path) -> set[tuple[object, ...]]:
+    """Keys equal for two names of the same file: the resolved path, and device + inode."""
+    keys: set[tuple[object, ...]] = {("path", str(path.resolve()))}
+    try:
+        st = path.stat()
+    except OSError:
+        return keys
+    keys.add(("inode", st.st_dev, st.st_ino))
+    return keys
+
+
+def _inputs(ests: list[Estimate], gt_source: str, gt_times: Path | None
+            ) -> tuple[dict[tuple[object, ...], str], dict[tuple[object, ...], str],
+                       list[tuple[Path, str]]]:
+    """What one evaluation reads: input files and input folders (as :func:`_idents` keys ->
+    label), and every input file as ``(resolved path, label)``.
+
+    A folder given as an input (a run folder, a ROS 2 bag, an EuRoC dataset) counts as an
+    input folder; the files read from a run folder, and every file below a bag or dataset
+    folder, count as input files.
+    """
+    from formats.groundtruth import split_log_topic
+
+    files: dict[tuple[object, ...], str] = {}
+    folders: dict[tuple[object, ...], str] = {}
+    listing: list[tuple[Path, str]] = []
+
+    def add_file(path: Path, label: str) -> None:
+        path = path.resolve()
+        listing.append((path, label))
+        files.update(dict.fromkeys(_idents(path), label))
+
+    def add(path: Path, label: str) -> None:
+        if path.is_dir():
+            folders.update(dict.fromkeys(_idents(path), label))
+            for f in sorted(path.resolve().rglob("*")):
+                if f.is_file():
+                    add_file(f, label)
+        else:
+            add_file(path, label)
+
+    for e in ests:
+        label = f"estimate {e.argument or e.source}"
+        for f in e.files:
+            add(f, label)
+        given = Path(split_log_topic(e.argument)[0]) if e.argument else None
+        if given is not None and given.is_dir():
+            folders.update(dict.fromkeys(_idents(given), label))
+    add(Path(split_log_topic(gt_source)[0]), f"ground truth {gt_source}")
+    if gt_times is not None:
+        add(gt_times, "--gt-times")
+    return files, folders, listing
+
+
+def check_output_paths(json_path: Path | None, plot_dir: Path | None, ests: list[Estimate],
+                       gt_source: str, gt_times: Path | None) -> None:
+    """Refuse outputs that would overwrite an input, or each other (eval has no --force).
+
+    ``--json`` may not be an input file (paths resolved, hard links too) nor a figure name
+    in the ``--plot`` folder; ``--plot`` may not be an input folder or file, nor hold an
+    input ``.png``/``.pdf`` (a figure could replace it), and the nearest existing path
+    above it must be a folder.
+
+    Raises:
+        UsageError: naming the flag and the input (exit 2).
+    """
+    if json_path is None and plot_dir is None:
+        return
+    files, folders, listing = _inputs(ests, gt_source, gt_times)
+    if json_path is not None:
+        hit = next((files[k] for k in _idents(json_path) if k in files), None)
+        if hit is not None:
+            raise UsageError(f"--json {json_path}: is an input ({hit}); write the results "
+                             "elsewhere")
+        if plot_dir is not None and (_idents(json_path) & _idents(plot_dir) or (
+                _idents(json_path.parent) & _idents(plot_dir)
+                and json_path.suffix in (".png", ".pdf"))):
+            raise UsageError(f"--json {json_path}: collides with the --plot folder {plot_dir}")
+    if plot_dir is not None:
+        keys = _idents(plot_dir)
+        hit = next((folders[k] for k in keys if k in folders), None)
+        if hit is not None:
+            raise UsageError(f"--plot {plot_dir}: is an input folder ({hit}); write the figures "
+                             "elsewhere")
+        hit = next((files[k] for k in keys if k in files), None)
+        if hit is not None:
+            raise UsageError(f"--plot {plot_dir}: is an input ({hit})")
+        resolved = plot_dir.resolve()
+        for f, label in listing:
+            if f.suffix in (".png", ".pdf") and f.parent == resolved:
+                raise UsageError(f"--plot {plot_dir}: holds the input {f.name} ({label}), "
+                                 "which a figure could replace; write the figures elsewhere")
+        anc = plot_dir
+        while not anc.exists() and anc != anc.parent:
+            anc = anc.parent
+        if not anc.is_dir():
+            raise UsageError(f"--plot {plot_dir}: {anc} is not a folder")
 
 
 def parse_bounds(values: tuple[str, ...]) -> list[tuple[str, float]]:
@@ -201,6 +343,27 @@ def _series(r: object) -> object:
         nees=None if n is None else n["nees"], nees_bounds=per_pose_bounds)
 
 
+def _warn_run_status(ests: list[Estimate]) -> None:
+    """One stderr line per run folder that is not complete or whose manifest is unreadable
+    (nothing with ``scanloc -q``)."""
+    ctx = click.get_current_context(silent=True)
+    root = ctx.find_root().obj if ctx is not None else None
+    if isinstance(root, dict) and root.get("quiet"):
+        return
+    seen: set[Path] = set()
+    for e in ests:
+        path = Path(e.source)
+        if not path.name.startswith("trajectory_") or path.parent.resolve() in seen:
+            continue  # not a run's trajectory (a log topic, a plain TUM file), or reported
+        seen.add(path.parent.resolve())
+        status, error, problem = run_status(path.parent)
+        if problem is not None:
+            click.echo(f"warning: {problem}", err=True)
+        elif status is not None and status != "complete":
+            click.echo(f"warning: {path.parent} is a {status} run"
+                       + (f" (error: {error})" if error else ""), err=True)
+
+
 @click.command("eval")
 @click.argument("estimates", nargs=-1, required=True)
 @click.option("--gt", "gt_source", required=True,
@@ -210,22 +373,28 @@ def _series(r: object) -> object:
               help="Force the ground-truth format (default: detected from content).")
 @click.option("--gt-times", type=click.Path(exists=True, dir_okay=False, path_type=Path),
               help="KITTI times file (seconds, one per line).")
-@click.option("--gt-rate", type=float, help="KITTI pose rate [Hz] when there is no times file.")
+@click.option("--gt-rate", type=FiniteFloat(0.0, 1e9, lo_open=True),
+              help="KITTI pose rate [Hz] when there is no times file.")
 @click.option("--gt-body", help="Motive rigid body name (when the take has several).")
-@click.option("--gt-start", type=float, default=0.0, show_default=True,
-              help="Seconds added to Motive / KITTI stamps (they start at 0).")
+@click.option("--gt-start", type=FiniteFloat(-MAX_ABS_SHIFT_S, MAX_ABS_SHIFT_S), default=0.0,
+              show_default=True,
+              help="Seconds added to Motive / KITTI stamps (they start at 0); |S| <= 4e9.")
 @click.option("--gt-y-up", is_flag=True, help="Motive take is Y-up: convert to Z-up.")
 @click.option("--gt-child-frame", help="Child frame to keep from a TF ground-truth topic.")
 @click.option("--align", type=click.Choice(["none", "origin", "se3", "sim3", "se2", "yaw"]),
               default="none", show_default=True, help="Alignment before absolute errors.")
 @click.option("--align-first", type=click.IntRange(min=1),
               help="Fit the alignment on the first N associated poses only.")
-@click.option("--max-dt", type=float, default=0.02, show_default=True,
+@click.option("--max-dt", type=FiniteFloat(0.0, 1e9, lo_open=True), default=0.02,
+              show_default=True,
               help="Association tolerance [s] to the ground-truth samples around a stamp.")
-@click.option("--t-offset", type=float, default=None,
-              help="Clock offset [s]: ground-truth time = estimate time + offset.")
-@click.option("--estimate-offset", is_flag=True, help="Estimate the clock offset from motion.")
-@click.option("--delta", type=float, default=1.0, show_default=True, help="RPE step.")
+@click.option("--t-offset", type=FiniteFloat(-MAX_ABS_SHIFT_S, MAX_ABS_SHIFT_S), default=None,
+              help="Clock offset [s]: ground-truth time = estimate time + offset; |S| <= 4e9.")
+@click.option("--estimate-offset", is_flag=True,
+              help="Estimate the clock offset from motion (exit 3 when it cannot be trusted: "
+                   "no match, or ambiguous).")
+@click.option("--delta", type=FiniteFloat(0.0, 1e9, lo_open=True), default=1.0,
+              show_default=True, help="RPE step.")
 @click.option("--delta-unit", type=click.Choice(["frames", "m", "s"]), default="frames",
               show_default=True, help="Unit of --delta.")
 @click.option("--nees-align", type=click.Choice(["none", "rigid"]), default="none",
@@ -235,9 +404,9 @@ def _series(r: object) -> object:
               default="decoupled", show_default=True,
               help="Error convention of the estimate covariances.")
 @click.option("--plot", "plot_dir", type=click.Path(file_okay=False, path_type=Path),
-              help="Write PNG and PDF figures into this folder.")
+              help="Write PNG and PDF figures into this folder (not an input folder).")
 @click.option("--json", "json_path", type=click.Path(dir_okay=False, path_type=Path),
-              help="Write every number to this JSON file.")
+              help="Write every number to this JSON file (never one of the inputs).")
 @click.option("--fail-above", multiple=True, metavar="METRIC=VALUE",
               help="Exit 4 when METRIC (a JSON metrics key) exceeds VALUE for any estimate.")
 def evaluate(estimates: tuple[str, ...], gt_source: str, gt_topic: str | None,
@@ -248,6 +417,10 @@ def evaluate(estimates: tuple[str, ...], gt_source: str, gt_topic: str | None,
              nees_perturbation: str, plot_dir: Path | None, json_path: Path | None,
              fail_above: tuple[str, ...]) -> None:
     """Evaluate ESTIMATE... (output folders, TUM files, LOG:/topic) against --gt.
+
+    An output (--json, --plot) equal to an input is refused. A run folder whose
+    manifest says "status": "partial" (or "degraded") is evaluated with a warning,
+    and the JSON says so in estimates[].estimate_status.
 
     \b
     Exit codes: 0 ok, 2 usage error, 3 bad data, 4 a --fail-above bound violated.
@@ -270,6 +443,8 @@ def evaluate(estimates: tuple[str, ...], gt_source: str, gt_topic: str | None,
                            rate_hz=gt_rate, body=gt_body, start_ns=int(round(gt_start * 1e9)),
                            y_up=gt_y_up, child_frame=gt_child_frame)
     ests = load_estimates(estimates)
+    check_output_paths(json_path, plot_dir, ests, gt_source, gt_times)
+    _warn_run_status(ests)
     results = [run_eval(e.traj, gt, config, name=e.name) for e in ests]
     metrics = [r.metrics() for r in results]
     nees_label = "none" if nees_align == "none" else f"rigid part of {align}"
@@ -285,6 +460,7 @@ def evaluate(estimates: tuple[str, ...], gt_source: str, gt_topic: str | None,
                        "nees_perturbation": nees_perturbation},
             "estimates": [{
                 "name": r.name, "source": e.source,
+                "estimate_status": e.status, "estimate_error": e.error,
                 "alignment": {"kind": r.alignment.kind, "label": r.alignment.label,
                               "R_gt_est": r.alignment.R_gt_est.tolist(),
                               "t_gt_est_m": r.alignment.t_gt_est.tolist(),
@@ -300,7 +476,11 @@ def evaluate(estimates: tuple[str, ...], gt_source: str, gt_topic: str | None,
         from formats.plots.eval_plots import plot_evaluation
 
         unit = {"frames": "frame", "m": "m", "s": "s"}[delta_unit]
-        plot_evaluation(plot_dir, gt, [_series(r) for r in results], f"{delta:g} {unit}")
+        try:
+            plot_evaluation(plot_dir, gt, [_series(r) for r in results], f"{delta:g} {unit}")
+        except OSError as err:  # the output location: permission, disk full, ...
+            raise UsageError(f"--plot {plot_dir}: cannot write {err.filename or plot_dir}: "
+                             f"{err.strerror or err}") from err
     violated = _violations(results, metrics, bounds)
     if violated:
         raise BoundViolation(f"{len(violated)} bound(s) violated:\n  " + "\n  ".join(violated))

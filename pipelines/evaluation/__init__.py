@@ -7,6 +7,7 @@ prints, writes to JSON and checks ``--fail-above`` bounds against.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -15,10 +16,22 @@ from formats.errors import UsageError
 from formats.records import Trajectory
 from pipelines.evaluation.alignment import ALIGN_KINDS, Alignment, fit_alignment
 from pipelines.evaluation.association import (
-    NS_PER_S, Association, associate, estimate_time_offset,
+    NS_PER_S,
+    Association,
+    associate,
+    estimate_time_offset,
 )
 from pipelines.evaluation.metrics import (
-    AXES, DELTA_UNITS, PERTURBATIONS, STAT_NAMES, ape, completeness, kitti_drift, nees, per_axis, rpe,
+    AXES,
+    DELTA_UNITS,
+    PERTURBATIONS,
+    STAT_NAMES,
+    ape,
+    completeness,
+    kitti_drift,
+    nees,
+    per_axis,
+    rpe,
     statistics,
 )
 
@@ -27,6 +40,7 @@ __all__ = [
 ]
 
 NEES_ALIGN = ("none", "rigid")
+MAX_OFFSET_NS = 4 * 10**18  # |clock offset| (4e9 s): stamps plus offset stay in int64 ns
 
 
 @dataclass(frozen=True, slots=True)
@@ -66,6 +80,14 @@ class EvalConfig:
             raise UsageError(f"unknown --align {self.align!r}; expected {', '.join(ALIGN_KINDS)}")
         if self.delta_unit not in DELTA_UNITS:
             raise UsageError(f"unknown --delta-unit {self.delta_unit!r}")
+        for flag, value in (("--delta", self.delta), ("--max-dt", self.max_dt_s),
+                            ("gap_s", self.gap_s)):
+            if value is not None and not (isinstance(value, (int, float))
+                                          and math.isfinite(value)):
+                raise UsageError(f"{flag} must be a finite number, got {value!r}")
+        if not isinstance(self.offset_ns, (int, np.integer)) or abs(self.offset_ns) > MAX_OFFSET_NS:
+            raise UsageError(f"--t-offset must be an offset of at most {MAX_OFFSET_NS / NS_PER_S:g}"
+                             f" s, got {self.offset_ns!r} ns")
         if self.delta_unit == "frames" and (self.delta < 1 or self.delta != int(self.delta)):
             raise UsageError(f"--delta in frames must be a positive integer, got {self.delta}")
         if not self.delta > 0:

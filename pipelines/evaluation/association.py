@@ -123,81 +123,159 @@ def associate(
                        offset_ns=int(offset_ns))
 
 
-def _angular_speed(traj: Trajectory, t_grid_ns: np.ndarray, step_s: float) -> np.ndarray:
-    """Angular speed, rad/s, between consecutive grid stamps, ``(len(t_grid_ns) - 1,)``.
+# --estimate-offset: the offset is trusted only if the angular speeds it lines up agree to
+# within OFFSET_MAX_RESIDUAL of their variance, and no offset outside the main peak comes
+# within OFFSET_AMBIGUITY (relative) + OFFSET_AMBIGUITY_ABS of the best (docs/eval.md)
+OFFSET_LAG_S = 0.5
+OFFSET_MAX_RESIDUAL = 0.5
+OFFSET_AMBIGUITY = 0.25
+OFFSET_AMBIGUITY_ABS = 0.02
+OFFSET_MAX_GRID = 2_000_000  # grid samples of both trajectories together (memory bound)
+OFFSET_MIN_SPEED_STD = 1e-4  # rad/s: below it the estimate's rotation has no features
+
+
+def _angular_speed(traj: Trajectory, t_ns: np.ndarray, lag_ns: int) -> np.ndarray:
+    """Mean angular speed, rad/s, over ``[t, t + lag]`` at each stamp ``t`` (``(len(t_ns),)``).
 
     Angular speed is invariant to any frame alignment and to scale, so it can fix the
-    clock offset before an alignment is known.
+    clock offset before an alignment is known. Measured over a lag of many poses, the
+    jitter of single poses adds little to it (their error is divided by the lag).
     """
-    _, quat = interpolate_poses(traj.t_ns, traj.xyz, traj.quat_xyzw, t_grid_ns)
-    rot = Rotation.from_quat(quat)
-    return (rot[:-1].inv() * rot[1:]).magnitude() / step_s
+    _, q0 = interpolate_poses(traj.t_ns, traj.xyz, traj.quat_xyzw, t_ns)
+    _, q1 = interpolate_poses(traj.t_ns, traj.xyz, traj.quat_xyzw, t_ns + lag_ns)
+    rel = Rotation.from_quat(q0).inv() * Rotation.from_quat(q1)
+    return rel.magnitude() / (lag_ns / NS_PER_S)
 
 
-def _grid(traj: Trajectory, step_ns: int) -> np.ndarray:
-    return traj.t_ns[0] + step_ns * np.arange((traj.t_ns[-1] - traj.t_ns[0]) // step_ns + 1)
+def _grid(traj: Trajectory, step_ns: int, lag_ns: int) -> np.ndarray:
+    """Stamps ``t0 + i step`` with ``t + lag`` still inside the trajectory."""
+    n = (int(traj.t_ns[-1] - traj.t_ns[0]) - lag_ns) // step_ns + 1
+    return traj.t_ns[0] + step_ns * np.arange(max(n, 0), dtype=np.int64)
+
+
+def _cumsum0(x: np.ndarray) -> np.ndarray:
+    return np.concatenate([[0.0], np.cumsum(x)])
 
 
 def estimate_time_offset(
-    est: Trajectory, gt: Trajectory, *, step_s: float | None = None, min_overlap: float = 0.3
+    est: Trajectory, gt: Trajectory, *, step_s: float | None = None,
+    lag_s: float | None = None, min_overlap: float = 0.3,
 ) -> int:
     """Estimate the constant clock offset (gt time = est time + offset) from motion.
 
-    Both angular speeds are resampled on a uniform grid; the discrete shift minimising
-    their mean squared difference over the overlap (FFT cross-correlation) gives a coarse
-    offset, refined to sub-grid precision by a bounded scalar search on the exactly
-    interpolated cost.
+    Both angular speeds (over a lag of ``lag_s``) are sampled on a uniform grid; every
+    discrete shift with enough overlap is scored at once (FFT cross-correlation) by the
+    mean squared difference of the two speeds over the overlap divided by their
+    variances there (0: identical, about 1: unrelated), so the search covers the whole
+    range of offsets, however large (a take stamped from 0 against epoch time works).
+    The best shift is refined to sub-grid precision by a bounded scalar search.
+
+    The result is refused (:class:`DataError`) when it cannot be trusted: when even the
+    best shift leaves more than :data:`OFFSET_MAX_RESIDUAL` of the variance unexplained
+    (the motions do not match at any offset: no common motion, too noisy), or when
+    another shift outside the main peak fits nearly as well (periodic or featureless
+    motion: the offset is ambiguous).
 
     Args:
         est: estimate trajectory.
         gt: ground-truth trajectory (any clock: the spans need not overlap).
-        step_s: grid step, s; default: the estimate's median sample period.
+        step_s: grid step, s; default: the estimate's median sample period (at least
+            1 ms, and coarser when both trajectories would need more than
+            :data:`OFFSET_MAX_GRID` samples).
+        lag_s: interval of the angular speeds, s; default :data:`OFFSET_LAG_S`, at most a
+            tenth of the estimate's span, at least one step.
         min_overlap: least overlap accepted, as a share of the shorter trajectory.
 
     Returns:
         The offset in int ns.
 
     Raises:
-        DataError: the estimate does not rotate, or no shift gives enough overlap.
+        DataError: too short, the estimate's angular speed does not vary, no shift gives
+            enough overlap, no trustworthy offset (no match, or an ambiguous one).
     """
+    span_e = int(est.t_ns[-1] - est.t_ns[0])
+    span_g = int(gt.t_ns[-1] - gt.t_ns[0])
     if step_s is None:
-        step_s = max(float(np.median(np.diff(est.t_ns))) / NS_PER_S, 1e-3)
-    step_ns = int(round(step_s * NS_PER_S))
-    step_s = step_ns / NS_PER_S
-    t_e, t_g = _grid(est, step_ns), _grid(gt, step_ns)
+        step_s = max(float(np.median(np.diff(est.t_ns))) / NS_PER_S, 1e-3,
+                     (span_e + span_g) / NS_PER_S / OFFSET_MAX_GRID)
+    step_ns = max(1, int(round(step_s * NS_PER_S)))
+    if lag_s is None:
+        lag_s = min(OFFSET_LAG_S, span_e / NS_PER_S / 10.0)
+    lag_ns = max(1, int(round(lag_s * NS_PER_S / step_ns))) * step_ns
+    t_e, t_g = _grid(est, step_ns, lag_ns), _grid(gt, step_ns, lag_ns)
     if len(t_e) < 10 or len(t_g) < 10:
         raise DataError("cannot estimate the time offset: fewer than 10 grid samples")
-    a = _angular_speed(est, t_e, step_s)
-    b = _angular_speed(gt, t_g, step_s)
-    if float(np.std(a)) < 1e-6:
-        raise DataError("cannot estimate the time offset: the estimate does not rotate")
+    a = _angular_speed(est, t_e, lag_ns)
+    b = _angular_speed(gt, t_g, lag_ns)
+    var_a_all = float(np.var(a))
+    if float(np.sqrt(var_a_all)) < OFFSET_MIN_SPEED_STD:
+        raise DataError(
+            "cannot estimate the time offset: the estimate's angular speed does not vary "
+            f"({float(np.mean(a)):.4g} rad/s throughout), so no motion feature can be "
+            "matched; give the offset with --t-offset")
     # shift k pairs a[i] with b[i + k]; offset = gt.t0 - est.t0 + k * step
     ab = fftconvolve(b, a[::-1])  # index m -> k = m - (len(a) - 1)
     k = np.arange(-(len(a) - 1), len(b))
-    ca2 = np.concatenate([[0.0], np.cumsum(a**2)])
-    cb2 = np.concatenate([[0.0], np.cumsum(b**2)])
     i0 = np.maximum(0, -k)
     i1 = np.minimum(len(a), len(b) - k)
     n = i1 - i0
-    ok = n >= max(8, min_overlap * min(len(a), len(b)))
+    nn = np.maximum(n, 1)
+    ca, ca2, cb, cb2 = _cumsum0(a), _cumsum0(a * a), _cumsum0(b), _cumsum0(b * b)
+    sa, sa2 = ca[i1] - ca[i0], ca2[i1] - ca2[i0]
+    sb, sb2 = cb[i1 + k] - cb[i0 + k], cb2[i1 + k] - cb2[i0 + k]
+    mse = np.maximum(sa2 + sb2 - 2.0 * ab, 0.0) / nn
+    var_a = np.maximum(sa2 / nn - (sa / nn) ** 2, 0.0)
+    var_b = np.maximum(sb2 / nn - (sb / nn) ** 2, 0.0)
+    # an overlap where the estimate holds almost none of its rotation features scores nothing
+    ok = (n >= max(8, min_overlap * min(len(a), len(b)))) & (var_a > 0.01 * var_a_all)
     if not ok.any():
         raise DataError("cannot estimate the time offset: the trajectories never overlap enough")
-    sa2 = ca2[i1] - ca2[i0]
-    sb2 = cb2[i1 + k] - cb2[i0 + k]
-    mse = np.where(ok, (sa2 + sb2 - 2.0 * ab) / np.maximum(n, 1), np.inf)
-    k_best = int(k[int(np.argmin(mse))])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        score = np.where(ok, mse / (var_a + var_b), np.inf)
+    best = int(np.argmin(score))
+    q1 = float(score[best])
+
+    def offset_s(i: int) -> float:
+        return (int(gt.t_ns[0] - est.t_ns[0]) + int(k[i]) * step_ns) / NS_PER_S
+
+    if not q1 <= OFFSET_MAX_RESIDUAL:
+        raise DataError(
+            "cannot estimate the time offset: the angular speeds of estimate and ground "
+            f"truth do not match at any offset (best {offset_s(best):.3f} s leaves "
+            f"{100 * q1:.0f} % of their variance unexplained, at most "
+            f"{100 * OFFSET_MAX_RESIDUAL:.0f} % accepted); give the offset with --t-offset")
+    # the main peak: the shifts around the best scoring better than halfway to unrelated
+    half = 0.5 * (q1 + 1.0)
+    lo, hi = best, best
+    while lo > 0 and score[lo - 1] < half:
+        lo -= 1
+    while hi < len(score) - 1 and score[hi + 1] < half:
+        hi += 1
+    outside = score.copy()
+    outside[lo:hi + 1] = np.inf
+    second = int(np.argmin(outside))
+    q2 = float(outside[second])
+    if q2 < q1 * (1.0 + OFFSET_AMBIGUITY) + OFFSET_AMBIGUITY_ABS:
+        raise DataError(
+            "cannot estimate the time offset: it is ambiguous, offsets "
+            f"{offset_s(best):.3f} s and {offset_s(second):.3f} s fit the angular speeds "
+            f"about equally well ({100 * q1:.0f} % and {100 * q2:.0f} % of their variance "
+            "unexplained: periodic or featureless motion); give the offset with --t-offset")
+    k_best = int(k[best])
     coarse_ns = int(gt.t_ns[0] - est.t_ns[0]) + k_best * step_ns
 
     def cost(delta_s: float) -> float:
         tq = t_e + coarse_ns + int(round(delta_s * NS_PER_S))
-        inside = (tq >= gt.t_ns[0]) & (tq <= gt.t_ns[-1])
+        inside = (tq >= gt.t_ns[0]) & (tq + lag_ns <= gt.t_ns[-1])
         run = np.flatnonzero(inside)
         if run.size < 8:
             return np.inf
-        w = _angular_speed(gt, tq[run], step_s)
-        return float(np.mean((a[run[:-1]] - w) ** 2))
+        w = _angular_speed(gt, tq[run], lag_ns)
+        return float(np.mean((a[run] - w) ** 2))
 
-    res = minimize_scalar(cost, bounds=(-step_s, step_s), method="bounded",
+    step_s = step_ns / NS_PER_S
+    span = max(step_s, 0.5 * lag_ns / NS_PER_S)
+    res = minimize_scalar(cost, bounds=(-span, span), method="bounded",
                           options={"xatol": 1e-6})
     fine_s = float(res.x) if np.isfinite(res.fun) and res.fun <= cost(0.0) else 0.0
     return coarse_ns + int(round(fine_s * NS_PER_S))

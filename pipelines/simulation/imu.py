@@ -12,12 +12,13 @@ from __future__ import annotations
 import heapq
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 
 from formats.errors import ConfigError
 from formats.records import Header, Imu, Odometry, Pose
+from pipelines.simulation.base import NON_NEGATIVE, Limit
 
 NS_PER_S = 1_000_000_000
 START_NS = 1_700_000_000 * NS_PER_S  # 2023-11-14T22:13:20Z, first stamp of the planar scenarios
@@ -139,6 +140,12 @@ class ImuNoise:
     accel_noise_ms2: float = 0.05
     accel_bias_ms2: float = 0.05
     accel_bias_walk_ms2_sqrt_s: float = 5e-4
+
+    # every error is a standard deviation (checked by base.parse_options)
+    LIMITS: ClassVar[dict[str, Limit]] = {
+        name: NON_NEGATIVE for name in (
+            "gyro_noise_rads", "gyro_bias_rads", "gyro_bias_walk_rads_sqrt_s",
+            "accel_noise_ms2", "accel_bias_ms2", "accel_bias_walk_ms2_sqrt_s")}
 
     @staticmethod
     def none() -> ImuNoise:

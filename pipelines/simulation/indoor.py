@@ -10,16 +10,37 @@ from __future__ import annotations
 import heapq
 from collections.abc import Iterator
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 from scipy.spatial.transform import Rotation
 
 from formats import records as r
-from pipelines.simulation.base import PlyMap, Scenario, SimulatedLog, parse_options, register
+from pipelines.simulation.base import (
+    MAX_MAP_POINTS,
+    NON_NEGATIVE,
+    POSITIVE,
+    RATE,
+    Limit,
+    PlyMap,
+    Scenario,
+    SimulatedLog,
+    Stream,
+    check_budget,
+    check_frame,
+    check_run,
+    parse_options,
+    register,
+)
 from pipelines.simulation.kinect import KinectModel
 from pipelines.simulation.kinematics import (
-    NS_PER_S, DiffDrive, EncoderModel, FloorSway, RobotMotion, Segment, dead_reckon,
+    NS_PER_S,
+    DiffDrive,
+    EncoderModel,
+    FloorSway,
+    RobotMotion,
+    Segment,
+    dead_reckon,
 )
 from pipelines.simulation.world import Box, World, room_world
 
@@ -77,6 +98,14 @@ class IndoorOptions:
     disparity_step_per_m: float = 2.5e-3
     map_density_per_m2: float = 1000.0
 
+    # checked by parse_options (every number must also be finite)
+    LIMITS: ClassVar[dict[str, Limit]] = {
+        "depth_rate_hz": RATE, "odom_rate_hz": RATE, "mocap_rate_hz": RATE,
+        "counts_per_m": POSITIVE, "slip_std": NON_NEGATIVE, "scale_std": NON_NEGATIVE,
+        "sigma_q_per_m": NON_NEGATIVE, "disparity_step_per_m": NON_NEGATIVE,
+        "map_density_per_m2": POSITIVE,
+    }
+
     def kinect(self, scenario: str) -> KinectModel:
         try:
             w, h = (int(s) for s in self.depth_size.lower().split("x"))
@@ -84,6 +113,7 @@ class IndoorOptions:
             raise _config_error(scenario, f"depth_size={self.depth_size!r}: expected WxH") from err
         if w < 2 or h < 2:
             raise _config_error(scenario, f"depth_size={self.depth_size!r}: at least 2x2")
+        check_frame(scenario, "depth_size", w, h)
         return KinectModel(width_px=w, height_px=h, sigma_q_per_m=self.sigma_q_per_m,
                            disparity_step_per_m=self.disparity_step_per_m)
 
@@ -94,10 +124,49 @@ def _config_error(scenario: str, reason: str) -> Exception:
     return ConfigError(f"scenario {scenario}: {reason}")
 
 
+def _n_stamps(rate_hz: float, duration_s: float) -> int:
+    """How many stamps :func:`_stamps_ns` gives (computed without building them)."""
+    return int(np.floor(duration_s * rate_hz + 1e-9)) + 1
+
+
 def _stamps_ns(rate_hz: float, duration_s: float) -> np.ndarray:
     """Sample times ``START_NS + round(k / rate)`` s for every k with k / rate <= duration."""
-    n = int(np.floor(duration_s * rate_hz + 1e-9)) + 1
+    n = _n_stamps(rate_hz, duration_s)
     return START_NS + np.rint(np.arange(n) * (NS_PER_S / rate_hz)).astype(np.int64)
+
+
+# approximate serialised sizes (bytes) of the small messages, for the size check
+_SMALL_BYTES = {"/tf_static": 150, "/camera/depth/camera_info": 350, "/wheel_encoders": 100,
+                "/odom": 750, "/mocap/pose": 100}
+
+
+def _check_size(name: str, opt: IndoorOptions, cam: KinectModel, world: World,
+                duration_s: float) -> None:
+    """Refuse, up front, a log or a map too large to generate (``base.check_budget``)."""
+    n_points = world.area_m2 * opt.map_density_per_m2
+    if n_points > MAX_MAP_POINTS:
+        raise _config_error(name, f"map_density_per_m2={opt.map_density_per_m2:g}: the map "
+                            f"would hold {n_points:,.0f} points ({world.area_m2:.0f} m^2 of "
+                            f"surface), above the limit of {MAX_MAP_POINTS:,}")
+    n_depth = _n_stamps(opt.depth_rate_hz, duration_s)
+    n_odom = _n_stamps(opt.odom_rate_hz, duration_s)
+    n_mocap = _n_stamps(opt.mocap_rate_hz, duration_s)
+    pixels = cam.width_px * cam.height_px
+    span = f"for {duration_s:g} s"
+    depth = f"depth_rate_hz={opt.depth_rate_hz:g} {span}"
+    odom = f"odom_rate_hz={opt.odom_rate_hz:g} {span}"
+    streams = [Stream("/tf_static", 1, _SMALL_BYTES["/tf_static"])]
+    if opt.depth_as == "points":
+        streams.append(Stream("/camera/depth/points", n_depth, 12 * pixels + 200, depth))
+    else:
+        streams += [Stream("/camera/depth/camera_info", n_depth,
+                           _SMALL_BYTES["/camera/depth/camera_info"], depth),
+                    Stream("/camera/depth/image_raw", n_depth, 2 * pixels + 100, depth)]
+    streams += [Stream("/wheel_encoders", n_odom, _SMALL_BYTES["/wheel_encoders"], odom),
+                Stream("/odom", n_odom, _SMALL_BYTES["/odom"], odom),
+                Stream("/mocap/pose", n_mocap, _SMALL_BYTES["/mocap/pose"],
+                       f"mocap_rate_hz={opt.mocap_rate_hz:g} {span}")]
+    check_budget(name, streams)
 
 
 def _seconds(t_ns: np.ndarray | int) -> np.ndarray:
@@ -177,14 +246,12 @@ def _merge(*streams: Iterator[tuple[int, str, Any]]) -> Iterator[tuple[str, int,
 
 def _build(name: str, world: World, drive: DiffDrive, seed: int, duration_s: float,
            options: dict[str, Any], extra_truth: dict[str, Any]) -> SimulatedLog:
+    check_run(name, seed, duration_s)
     opt = parse_options(IndoorOptions, options, scenario=name)
     if opt.depth_as not in ("image", "points"):
         raise _config_error(name, f"depth_as={opt.depth_as!r}: expected image or points")
-    for key in ("depth_rate_hz", "odom_rate_hz", "mocap_rate_hz", "counts_per_m",
-                "map_density_per_m2"):
-        if not getattr(opt, key) > 0:
-            raise _config_error(name, f"{key}={getattr(opt, key)}: must be > 0")
     cam = opt.kinect(name)
+    _check_size(name, opt, cam, world, duration_s)
     sway = FloorSway.random(np.random.default_rng([seed, 0]))
     motion = RobotMotion(drive, sway)
     enc = EncoderModel(opt.counts_per_m, opt.slip_std, opt.scale_std)
@@ -218,6 +285,10 @@ def corridor() -> World:
     return room_world(CORRIDOR_SIZE_M, CORRIDOR_ORIGIN_M, (), with_ceiling=True)
 
 
+def _duration(duration_s: float | None, scenario: Scenario) -> float:
+    return scenario.default_duration_s if duration_s is None else duration_s
+
+
 def _still_go_still(speed_mps: float, distance_m: float) -> tuple[Segment, ...]:
     return (Segment(1.0, 0.0, 0.0), Segment(distance_m / speed_mps, speed_mps, speed_mps),
             Segment(1.0, 0.0, 0.0))
@@ -226,7 +297,7 @@ def _still_go_still(speed_mps: float, distance_m: float) -> tuple[Segment, ...]:
 def make_line(seed: int, duration_s: float | None = None, **options: Any) -> SimulatedLog:
     """``kinect-line``: still 1 s, 1.8 m straight at 0.15 m/s towards the far wall, still 1 s."""
     drive = DiffDrive(_still_go_still(0.15, 1.8), TRACK_WIDTH_M, (0.0, 0.5), 0.0)
-    return _build("kinect-line", mocap_room(), drive, seed, duration_s or LINE.default_duration_s,
+    return _build("kinect-line", mocap_room(), drive, seed, _duration(duration_s, LINE),
                   options, {})
 
 
@@ -245,7 +316,7 @@ def make_circle(seed: int, duration_s: float | None = None, **options: Any) -> S
     cx, cy = CIRCLE_CENTRE_XY_M
     drive = DiffDrive(segs, TRACK_WIDTH_M, (cx, cy - CIRCLE_RADIUS_M), 0.0)
     return _build("kinect-circle", mocap_room(), drive, seed,
-                  duration_s or CIRCLE.default_duration_s, options,
+                  _duration(duration_s, CIRCLE), options,
                   {"circle_centre_xy_m": CIRCLE_CENTRE_XY_M, "circle_radius_m": CIRCLE_RADIUS_M,
                    "circle_period_s": CIRCLE_PERIOD_S, "circle_start_s": 1.0})
 
@@ -254,7 +325,7 @@ def make_corridor(seed: int, duration_s: float | None = None, **options: Any) ->
     """``kinect-corridor``: still 1 s, 5 m along the corridor axis at 0.25 m/s, still 1 s."""
     drive = DiffDrive(_still_go_still(0.25, 5.0), TRACK_WIDTH_M, (4.0, 0.0), 0.0)
     return _build("kinect-corridor", corridor(), drive, seed,
-                  duration_s or CORRIDOR.default_duration_s, options, {})
+                  _duration(duration_s, CORRIDOR), options, {})
 
 
 _SENSORS = """\

@@ -24,13 +24,26 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field, replace
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 
 from formats.errors import ConfigError
 from formats.records import Header, JointState, LaserScan, TFMessage, Transform
-from pipelines.simulation.base import Scenario, SimulatedLog, parse_options, register
+from pipelines.simulation.base import (
+    NON_NEGATIVE,
+    POSITIVE,
+    RATE,
+    Limit,
+    Scenario,
+    SimulatedLog,
+    Stream,
+    check_budget,
+    check_run,
+    check_values,
+    parse_options,
+    register,
+)
 from pipelines.simulation.imu import (
     NS_PER_S,
     START_NS,
@@ -43,6 +56,7 @@ from pipelines.simulation.imu import (
     split_tuple_options,
 )
 from pipelines.simulation.kinematics import DiffDrive, Segment
+
 
 @dataclass(frozen=True)
 class LaserSpec:
@@ -72,6 +86,13 @@ class LaserSpec:
     knee_order: float = 8.0
     intensity_max: float = 1000.0
     min_cos_incidence: float = 0.1
+
+    LIMITS: ClassVar[dict[str, Limit]] = {
+        "n_samples": Limit(2, 65536), "scan_rate_hz": RATE, "sample_rate_hz": RATE,
+        "fov_rad": Limit(0.0, 2 * math.pi, lo_open=True), "range_min_m": NON_NEGATIVE,
+        "range_max_m": POSITIVE, "sigma1_m": NON_NEGATIVE, "knee_m": POSITIVE,
+        "knee_order": POSITIVE, "intensity_max": POSITIVE, "min_cos_incidence": Limit(0.0, 1.0),
+    }
 
     @property
     def angles_rad(self) -> np.ndarray:
@@ -115,6 +136,9 @@ class SensorMount:
     head_amplitude_rad: float = math.radians(90.0)
     head_rate_rads: float = math.radians(20.0)
     joint_rate_hz: float = 50.0
+
+    LIMITS: ClassVar[dict[str, Limit]] = {"head_amplitude_rad": NON_NEGATIVE,
+                                          "joint_rate_hz": RATE}
 
     def head_angle(self, t_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Triangle wave starting at 0 rad going positive: ``(theta_h rad, rate rad/s)``."""
@@ -228,6 +252,11 @@ class LaserLinesConfig:
     odom_sigma_w_rads: float = 0.005
     mocap_rate_hz: float = 120.0
     noise: bool = True
+
+    LIMITS: ClassVar[dict[str, Limit]] = {
+        "track_width_m": POSITIVE, "odom_rate_hz": RATE, "odom_sigma_v_mps": NON_NEGATIVE,
+        "odom_sigma_w_rads": NON_NEGATIVE, "mocap_rate_hz": RATE,
+    }
 
     def drive(self) -> DiffDrive:
         half = 0.5 * self.track_width_m
@@ -352,6 +381,24 @@ def static_transforms(mount: SensorMount, stamp_ns: int = START_NS) -> TFMessage
     ))
 
 
+def _check_size(cfg: LaserLinesConfig, duration_s: float, n_scans: int) -> None:
+    """Refuse, up front, a log too large to generate (``base.check_budget``)."""
+    def n(rate_hz: float) -> int:  # len(sample_times_ns(START_NS, rate_hz, duration_s))
+        return max(0, math.ceil(duration_s * rate_hz - 1e-9))
+
+    span = f"for {duration_s:g} s"
+    check_budget("laser-lines", [
+        Stream("/tf_static", 1, 300),
+        Stream("/scan", n_scans, 8 * cfg.spec.n_samples + 200,
+               f"{cfg.spec.scan_rate_hz:g} Hz {span}"),
+        Stream("/sensor_head/joint_states", n(cfg.mount.joint_rate_hz), 120,
+               f"{cfg.mount.joint_rate_hz:g} Hz {span}"),
+        Stream("/odom", n(cfg.odom_rate_hz), 750, f"odom_rate_hz={cfg.odom_rate_hz:g} {span}"),
+        Stream("/mocap/pose", n(cfg.mocap_rate_hz), 100,
+               f"mocap_rate_hz={cfg.mocap_rate_hz:g} {span}"),
+    ])
+
+
 def make(seed: int, duration_s: float | None = None, **options: Any) -> SimulatedLog:
     """Build the ``laser-lines`` log.
 
@@ -378,11 +425,18 @@ def make(seed: int, duration_s: float | None = None, **options: Any) -> Simulate
             raise ConfigError(f"scenario laser-lines: option head_rate_deg_s={head_rate!r}: "
                               "expected float") from err
         cfg = replace(cfg, mount=replace(cfg.mount, head_rate_rads=rate))
-    duration = float(SCENARIO.default_duration_s if duration_s is None else duration_s)
+        if not math.isfinite(rate):
+            raise ConfigError(f"scenario laser-lines: option head_rate_deg_s={head_rate!r}: "
+                              "must be a finite number")
+        check_values(cfg, scenario="laser-lines")
+    duration = SCENARIO.default_duration_s if duration_s is None else duration_s
+    check_run("laser-lines", seed, duration)
+    duration = float(duration)
     model = LaserLinesModel(cfg)
     # a scan is logged if its last sample falls inside the duration
     scan_len_ns = round((cfg.spec.n_samples - 1) * model.sample_ns)
     n_scans = max(0, int((duration * NS_PER_S - scan_len_ns - 1) // model.scan_period_ns) + 1)
+    _check_size(cfg, duration, n_scans)
     scan_rng, odom_rng = (np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(2))
     noisy = cfg.noise
 

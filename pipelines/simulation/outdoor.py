@@ -21,14 +21,28 @@ from __future__ import annotations
 import math
 from collections.abc import Iterator
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 
 from formats.errors import ConfigError
 from formats.records import CompressedImage, Header, JointState, NavSatFix, TFMessage, Transform
 from pipelines.geodesy import LocalTangentPlane, normal_gravity_ms2
-from pipelines.simulation.base import Scenario, SimulatedLog, parse_options, register
+from pipelines.simulation.base import (
+    FINITE,
+    NON_NEGATIVE,
+    POSITIVE,
+    RATE,
+    Limit,
+    Scenario,
+    SimulatedLog,
+    Stream,
+    check_budget,
+    check_frame,
+    check_run,
+    parse_options,
+    register,
+)
 from pipelines.simulation.camera import (
     R_BASE_OPTICAL,
     Patch,
@@ -52,6 +66,7 @@ from pipelines.simulation.imu import (
     sample_times_ns,
     split_tuple_options,
 )
+
 
 @dataclass(frozen=True)
 class OutdoorConfig:
@@ -101,6 +116,24 @@ class OutdoorConfig:
     # truth
     mocap_rate_hz: float = 50.0
     noise: bool = True
+
+    # checked by parse_options (every number must also be finite; tuples element-wise)
+    LIMITS: ClassVar[dict[str, Limit]] = {
+        "lat0_deg": Limit(-90.0, 90.0), "lon0_deg": Limit(-180.0, 180.0),
+        "alt0_m": Limit(-1e4, 1e5), "loop_length_m": Limit(0.0, 1e5, lo_open=True),
+        "shape_b1": FINITE, "shape_b2": FINITE, "speed_mps": Limit(0.0, 1e3, lo_open=True),
+        "accel_time_s": NON_NEGATIVE, "laps": POSITIVE,
+        "gps_rate_hz": RATE, "gps_sigma_m": NON_NEGATIVE, "gps_bias_sigma_m": NON_NEGATIVE,
+        "gps_bias_tau_s": POSITIVE, "gps_outage_s": NON_NEGATIVE,
+        "imu_rate_hz": RATE,
+        "encoder_rate_hz": RATE, "encoder_counts_per_m": POSITIVE, "track_width_m": POSITIVE,
+        "wheel_slip_std": NON_NEGATIVE, "wheel_scale_std": NON_NEGATIVE,
+        "odom_sigma_v_mps": NON_NEGATIVE, "odom_sigma_w_rads": NON_NEGATIVE,
+        "camera_rate_hz": RATE, "camera_width": Limit(2, 65500), "camera_height": Limit(2, 65500),
+        "camera_hfov_deg": Limit(0.0, 180.0, lo_open=True, hi_open=True),
+        "jpeg_quality": Limit(0, 100), "landmark_spacing_m": POSITIVE,
+        "landmark_size_m": POSITIVE, "mocap_rate_hz": RATE,
+    }
 
     @property
     def camera(self) -> PinholeCamera:
@@ -364,6 +397,40 @@ def _quat_from_matrix(R: np.ndarray) -> np.ndarray:
     return Rotation.from_matrix(R).as_quat()
 
 
+MAX_LANDMARKS = 10_000  # billboards (each holds a 96 x 96 texture and is tested per frame)
+
+
+def _check_size(cfg: OutdoorConfig, duration_s: float) -> None:
+    """Refuse, up front, a log too large to generate (``base.check_budget``)."""
+    n_landmarks = cfg.loop_length_m / cfg.landmark_spacing_m
+    if n_landmarks > MAX_LANDMARKS:
+        raise ConfigError(f"scenario outdoor-gps: option landmark_spacing_m="
+                          f"{cfg.landmark_spacing_m:g}: {n_landmarks:,.0f} landmarks along the "
+                          f"{cfg.loop_length_m:g} m loop, above the limit of {MAX_LANDMARKS:,}")
+    check_frame("outdoor-gps", "camera_width x camera_height", cfg.camera_width,
+                cfg.camera_height, work_bytes_per_pixel=16)
+
+    def n(rate_hz: float) -> int:  # len(sample_times_ns(START_NS, rate_hz, duration_s))
+        return max(0, math.ceil(duration_s * rate_hz - 1e-9))
+
+    def why(key: str) -> str:
+        return f"{key}={getattr(cfg, key):g} for {duration_s:g} s"
+
+    pixels = cfg.camera_width * cfg.camera_height
+    check_budget("outdoor-gps", [
+        Stream("/tf_static", 1, 400),
+        Stream("/mocap/pose", n(cfg.mocap_rate_hz), 100, why("mocap_rate_hz")),
+        Stream("/gps/fix", n(cfg.gps_rate_hz), 150, why("gps_rate_hz")),
+        Stream("/imu/data", n(cfg.imu_rate_hz), 350, why("imu_rate_hz")),
+        Stream("/wheel_encoders", n(cfg.encoder_rate_hz), 100, why("encoder_rate_hz")),
+        Stream("/odom", n(cfg.encoder_rate_hz), 750, why("encoder_rate_hz")),
+        Stream("/camera/camera_info", n(cfg.camera_rate_hz), 350, why("camera_rate_hz")),
+        # a JPEG of a mono image is (far) smaller than the raw pixels: an upper bound
+        Stream("/camera/image_raw/compressed", n(cfg.camera_rate_hz), pixels + 1000,
+               why("camera_rate_hz")),
+    ])
+
+
 def make(seed: int, duration_s: float | None = None, **options: Any) -> SimulatedLog:
     """Build the ``outdoor-gps`` log.
 
@@ -381,11 +448,11 @@ def make(seed: int, duration_s: float | None = None, **options: Any) -> Simulate
     cfg = parse_options(OutdoorConfig,
                         split_tuple_options(OutdoorConfig, options, scenario="outdoor-gps"),
                         scenario="outdoor-gps")
-    if not (cfg.gps_rate_hz > 0 and cfg.imu_rate_hz > 0 and cfg.camera_rate_hz > 0
-            and cfg.encoder_rate_hz > 0 and cfg.mocap_rate_hz > 0 and cfg.speed_mps > 0):
-        raise ConfigError("scenario outdoor-gps: rates and speed_mps must be > 0")
-    duration = LoopPath(cfg).duration_s if duration_s is None else float(duration_s)
-    model = OutdoorModel(cfg, seed, duration)
+    duration = (cfg.laps * cfg.loop_length_m / cfg.speed_mps + 0.5 * cfg.accel_time_s
+                 if duration_s is None else duration_s)  # LoopPath.duration_s, without the path
+    check_run("outdoor-gps", seed, duration)
+    _check_size(cfg, float(duration))
+    model = OutdoorModel(cfg, seed, float(duration))
     landmarks = {"frame_id": "world", "origin_geodetic": [cfg.lat0_deg, cfg.lon0_deg, cfg.alt0_m],
                  "landmarks": [{"centre_m": p.centre.tolist(), "corners_m": p.corners.tolist()}
                                for p in model.landmarks]}
