@@ -124,15 +124,15 @@ class World:
             ``t`` ``(M,)`` ray parameter of the hit (``inf`` if none, so the point is
             ``origin + t * dir``) and ``quad_index`` ``(M,)`` int (``-1`` if none).
         """
-        O = np.stack([q.origin for q in self.quads])  # (Q, 3)
+        C0 = np.stack([q.origin for q in self.quads])  # (Q, 3) quad origins
         U = np.stack([q.u for q in self.quads])
         V = np.stack([q.v for q in self.quads])
         N = np.stack([q.normal for q in self.quads])
         uu = np.einsum("ij,ij->i", U, U)
         vv = np.einsum("ij,ij->i", V, V)
-        num = np.einsum("ij,ij->i", O - origin, N)  # (Q,) n.(c - o)
-        ou = np.einsum("ij,ij->i", origin - O, U) / uu  # (Q,) local coords of the origin
-        ov = np.einsum("ij,ij->i", origin - O, V) / vv
+        num = np.einsum("ij,ij->i", C0 - origin, N)  # (Q,) n.(c - o)
+        ou = np.einsum("ij,ij->i", origin - C0, U) / uu  # (Q,) local coords of the origin
+        ov = np.einsum("ij,ij->i", origin - C0, V) / vv
         t_out = np.full(dirs.shape[0], np.inf)
         idx_out = np.full(dirs.shape[0], -1, dtype=np.int64)
         for s in range(0, dirs.shape[0], chunk):

@@ -83,8 +83,9 @@ def test_measurement_model_eq20_reproduces_the_ranges(clean) -> None:  # type: i
             a, b = segs[ex["segment"][i]]
             # segment line in the vehicle frame (ROS axes), then in the paper's (x, z) plane
             c, s = math.cos(yaw), math.sin(yaw)
-            to_v = lambda q: np.array([c * (q[0] - x) + s * (q[1] - y),  # noqa: E731
-                                       -s * (q[0] - x) + c * (q[1] - y)])
+            def to_v(q, c=c, s=s, x=x, y=y):  # world -> vehicle frame at this pose
+                return np.array([c * (q[0] - x) + s * (q[1] - y), -s * (q[0] - x) + c * (q[1] - y)])
+
             av, bv = to_v(a), to_v(b)
             pa, pb = np.array([-av[1], av[0]]), np.array([-bv[1], bv[0]])
             t = pb - pa

@@ -15,7 +15,7 @@ NS = 1_000_000_000
 
 def _collect(log, topics: set[str]) -> dict[str, list]:  # type: ignore[no-untyped-def]
     out: dict[str, list] = {t: [] for t in topics}
-    for topic, t, rec in log.messages:
+    for topic, _t, rec in log.messages:
         if topic in out:
             out[topic].append(rec)
     return out
