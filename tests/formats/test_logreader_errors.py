@@ -311,11 +311,10 @@ def test_a_fault_delivers_what_was_read_before_it(tmp_path):
     """A bad message after 0.5 s of good ones: the reorder window (1 s) still holds those when the
     fault is read; they are delivered before the error, not lost with it."""
     from formats import records as r
+    from formats.encode import encode_record
     from formats.errors import LogFormatError
     from formats.logreader import open_log
     from formats.logwriter import LogWriter
-
-    from formats.encode import encode_record
 
     path = tmp_path / "t.mcap"
     with LogWriter(path, "mcap") as w:

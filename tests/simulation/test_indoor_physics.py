@@ -10,7 +10,12 @@ from scipy.spatial.transform import Rotation
 from pipelines.simulation import indoor
 from pipelines.simulation.kinect import KinectModel
 from pipelines.simulation.kinematics import (
-    DiffDrive, EncoderModel, FloorSway, RobotMotion, Segment, dead_reckon,
+    DiffDrive,
+    EncoderModel,
+    FloorSway,
+    RobotMotion,
+    Segment,
+    dead_reckon,
 )
 from pipelines.simulation.world import Box, room_world
 
