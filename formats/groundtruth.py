@@ -105,6 +105,17 @@ def _floats(fields: list[str], path: Path, lineno: int) -> list[float]:
         raise FileFormatError(path, f"not a number: {bad!r}", line=lineno) from None
 
 
+MAX_STAMP_S = 9.2e9  # int64 nanoseconds reach 9.22e9 s (year 2262)
+
+
+def _stamp_ns(t_s: float, path: Path, lineno: int) -> int:
+    """A stamp in seconds as int ns; ``FileFormatError`` (file:line) if not finite or too large."""
+    if not (abs(t_s) < MAX_STAMP_S):  # NaN fails too
+        raise FileFormatError(path, f"stamp {t_s!r} s is not finite or beyond ±{MAX_STAMP_S:g} s",
+                              line=lineno)
+    return round(t_s * NS_PER_S)
+
+
 def _is_float(text: str) -> bool:
     try:
         float(text)
@@ -156,11 +167,11 @@ def read_kitti(path: PathLike, *, times: PathLike | None = None, rate_hz: float 
     M = np.array(mats).reshape(-1, 3, 4)
     if times is not None:
         tpath = Path(times)
-        t_s = [(_floats([ln.strip()], tpath, i)[0]) for i, ln in
-               enumerate(_read_text(tpath).splitlines(), start=1) if ln.strip()]
-        if len(t_s) != len(M):
-            raise FileFormatError(tpath, f"{len(t_s)} stamps for {len(M)} poses in {path}")
-        t_ns = np.array([round(t * NS_PER_S) for t in t_s], dtype=np.int64)
+        t_ns_rows = [_stamp_ns(_floats([ln.strip()], tpath, i)[0], tpath, i) for i, ln in
+                     enumerate(_read_text(tpath).splitlines(), start=1) if ln.strip()]
+        if len(t_ns_rows) != len(M):
+            raise FileFormatError(tpath, f"{len(t_ns_rows)} stamps for {len(M)} poses in {path}")
+        t_ns = np.array(t_ns_rows, dtype=np.int64)
     else:
         if not rate_hz or not rate_hz > 0 or not np.isfinite(rate_hz):
             raise UsageError(f"--gt-rate must be a positive finite number, got {rate_hz}")
@@ -347,7 +358,7 @@ def read_motive_csv(path: PathLike, *, body: str | None = None, start_ns: int = 
             continue  # tracking lost in this frame
         t_s = _floats([cells[1]], path, lineno)[0]
         vals.append(_floats([cells[j] for j in idx], path, lineno))
-        t_ns.append(round(t_s * NS_PER_S) + int(start_ns))
+        t_ns.append(_stamp_ns(t_s, path, lineno) + int(start_ns))
         lines.append(lineno)
     if not vals:
         raise DataError(f"{path}: rigid body {body!r} is never tracked (no complete frame)")

@@ -201,3 +201,16 @@ def test_tum_round_trip(tmp_path: Path, traj: Trajectory) -> None:
     write_tum(tmp_path / "gt.tum", traj)
     got = read_ground_truth(tmp_path / "gt.tum")
     np.testing.assert_array_equal(got.t_ns, traj.t_ns)
+
+
+@pytest.mark.parametrize("bad", ["inf", "nan", "1e30"])
+def test_kitti_times_that_are_no_stamps_name_the_line(tmp_path, bad) -> None:
+    from formats.errors import FileFormatError
+    from formats.groundtruth import read_kitti
+
+    poses = tmp_path / "poses.txt"
+    poses.write_text("1 0 0 0 0 1 0 0 0 0 1 0\n" * 3)
+    times = tmp_path / "times.txt"
+    times.write_text(f"0.0\n0.1\n{bad}\n")
+    with pytest.raises(FileFormatError, match=r"times\.txt:3: stamp"):
+        read_kitti(poses, times=times)
