@@ -10,11 +10,22 @@ Per estimate ``<name>`` (e.g. ``iekf``):
   of more than ``path_max_poses`` (10 000) poses is thinned evenly to that many, first
   and last pose kept: it is for display; every pose is on the pose topic.
 
+Per geo-referenced track ``<name>`` passed as ``geo_tracks`` (``--pipeline gps-slam``):
+
+- ``/scanloc/<name>/fix``: ``sensor_msgs/msg/NavSatFix``, one per sample (log time = publish
+  time = header stamp = ``t_ns``), for Foxglove's map panel: ``header.frame_id`` the
+  ``fix_frame_id`` given (the body, whose position the fix is), status 0 (``STATUS_FIX``),
+  service 1 (``SERVICE_GPS``), latitude / longitude / altitude (ellipsoidal height) of the
+  track, ``position_covariance`` ``diag(σ_e², σ_n², σ_u²)`` (row-major, ENU as the message
+  defines it), ``position_covariance_type`` 2 (``COVARIANCE_TYPE_DIAGONAL_KNOWN``).
+
+Without ``geo_tracks`` the file is byte for byte what it was before they existed.
+
 The file is written as a stream (poses in chunks, no list of every message), so
 memory does not grow with the length of the trajectories.
 
-Messages of all estimates are written in log-time order (ties: pose before path,
-then estimate name order). The covariance is converted to the ROS convention:
+Messages of all estimates are written in log-time order (ties: pose, then fix, then
+path; then estimate order as given). The covariance is converted to the ROS convention:
 row-major 6x6 in the order x y z rx ry rz, position and rotation perturbations
 both in the header frame (``p = p_hat + dp``, ``R = exp(dtheta) R_hat``). A
 trajectory without covariances gets all-zero covariances (ROS: unknown).
@@ -32,7 +43,8 @@ from scipy.spatial.transform import Rotation
 
 from formats.errors import DataError, UsageError
 from formats.logwriter import LogWriter
-from formats.records import Header, Path, Pose, PoseWithCovariance, Trajectory
+from formats.records import Header, NavSatFix, Path, Pose, PoseWithCovariance, Trajectory
+from formats.track_io import GeoTrack, validate_track
 
 ROS_COV_ORDER = ("x", "y", "z", "rx", "ry", "rz")
 # Names a state component may carry in Trajectory.cov_order -> ROS component.
@@ -49,6 +61,11 @@ def pose_topic(name: str) -> str:
 def path_topic(name: str) -> str:
     """Topic of the path message of estimate ``name``."""
     return f"/scanloc/{name}/path"
+
+
+def fix_topic(name: str) -> str:
+    """Topic of the ``NavSatFix`` messages of geo track ``name``."""
+    return f"/scanloc/{name}/fix"
 
 
 def ros_covariances(traj: Trajectory) -> np.ndarray:
@@ -92,7 +109,9 @@ _CHUNK = 4096
 
 def write_result_mcap(path: str | os.PathLike[str], trajectories: Mapping[str, Trajectory], *,
                       frame_id: str | None = "map", path_period_s: float | None = None,
-                      path_max_poses: int = PATH_MAX_POSES) -> None:
+                      path_max_poses: int = PATH_MAX_POSES,
+                      geo_tracks: Mapping[str, GeoTrack] | None = None,
+                      fix_frame_id: str = "base_link") -> None:
     """Write the estimated trajectories as an MCAP file (CDR, ROS 2 schemas), atomically.
 
     Args:
@@ -105,13 +124,19 @@ def write_result_mcap(path: str | os.PathLike[str], trajectories: Mapping[str, T
         path_period_s: If given (> 0), also write the path so far at the first pose
             at or after each multiple of this period from the first stamp.
         path_max_poses: Longer paths are thinned evenly to this many poses (>= 2).
+        geo_tracks: Name (a ROS name, as for ``trajectories``; it may be an estimate's
+            name) to geo-referenced track: a ``NavSatFix`` stream each (see module doc).
+        fix_frame_id: ``header.frame_id`` of the ``NavSatFix`` messages.
 
     Raises:
-        UsageError: An estimate name is not a valid ROS name component, or a bad period.
+        UsageError: An estimate or geo track name is not a valid ROS name component, or a
+            bad period.
         DataError: A trajectory's stamps go backwards or its covariances cannot be
-            converted (see :func:`ros_covariances`).
+            converted (see :func:`ros_covariances`); a geo track holds bad values
+            (:func:`formats.track_io.validate_track`) or negative stamps.
     """
-    for name in trajectories:
+    geo = dict(geo_tracks or {})
+    for name in [*trajectories, *geo]:
         if not _NAME.fullmatch(name):
             raise UsageError(f"{path}: estimate name {name!r} is not a valid topic component "
                              "(a letter, then letters, digits or '_')")
@@ -122,18 +147,31 @@ def write_result_mcap(path: str | os.PathLike[str], trajectories: Mapping[str, T
     names = list(trajectories)
     for name in names:
         _check_values(path, name, trajectories[name])
+    geo_names = list(geo)
+    for name in geo_names:
+        geo[name] = validate_track(geo[name], f"{path}: geo track {name}")
+        if int(geo[name].t_ns[0]) < 0:
+            raise DataError(f"{path}: geo track {name}: MCAP log times must be >= 0 ns, "
+                            f"got {int(geo[name].t_ns[0])}")
     frames = {name: traj.frame_id if frame_id is None else frame_id
               for name, traj in trajectories.items()}
-    # (t_ns, 0 = pose / 1 = path, estimate index, pose index, message): each estimate's
-    # stream is in that order already, so a merge writes everything in log-time order
+    # (t_ns, kind, estimate / geo track index, sample index, message): each stream is in
+    # that order already, so a merge writes everything in log-time order
     streams = []
     for k, name in enumerate(names):
         traj = trajectories[name]
         streams.append(_pose_events(k, traj, frames[name]))
         streams.append(_path_events(k, traj, frames[name], path_period_s, path_max_poses))
+    for k, name in enumerate(geo_names):
+        streams.append(_fix_events(k, geo[name], fix_frame_id))
+    topics = {_POSE: [pose_topic(n) for n in names], _PATH: [path_topic(n) for n in names],
+              _FIX: [fix_topic(n) for n in geo_names]}
     with LogWriter(path, fmt="mcap") as w:
         for t, kind, k, _, msg in heapq.merge(*streams, key=lambda e: e[:4]):
-            w.write((pose_topic if kind == 0 else path_topic)(names[k]), msg, t_ns=t)
+            w.write(topics[kind][k], msg, t_ns=t)
+
+
+_POSE, _FIX, _PATH = 0, 1, 2  # event kinds, in their tie order at one stamp
 
 
 def _pose_events(k: int, traj: Trajectory, frame: str) -> Iterator[tuple]:
@@ -145,7 +183,7 @@ def _pose_events(k: int, traj: Trajectory, frame: str) -> Iterator[tuple]:
                            traj.cov_order, traj.cov_frame)
         covs = ros_covariances(chunk)
         for j, t in enumerate(chunk.t_ns.tolist()):
-            yield (t, 0, k, a + j, PoseWithCovariance(
+            yield (t, _POSE, k, a + j, PoseWithCovariance(
                 header=Header(stamp_ns=t, frame_id=frame), position=chunk.xyz[j],
                 quat_xyzw=chunk.quat_xyzw[j], cov=covs[j]))
 
@@ -156,8 +194,22 @@ def _path_events(k: int, traj: Trajectory, frame: str, period_s: float | None,
     for i in _path_indices(t_ns, period_s):
         keep = np.unique(np.linspace(0, i, min(i + 1, max_poses)).round().astype(np.int64))
         t = int(t_ns[i])
-        yield (t, 1, k, i, Path(header=Header(stamp_ns=t, frame_id=frame),
+        yield (t, _PATH, k, i, Path(header=Header(stamp_ns=t, frame_id=frame),
                                 poses=_path_poses(traj, frame, keep)))
+
+
+def _fix_events(k: int, track: GeoTrack, frame: str) -> Iterator[tuple]:
+    for a in range(0, len(track), _CHUNK):
+        sl = slice(a, a + _CHUNK)
+        var = np.square(track.sigma_enu[sl])
+        for j, (t, lat, lon, h) in enumerate(zip(track.t_ns[sl].tolist(),
+                                                 track.lat_deg[sl].tolist(),
+                                                 track.lon_deg[sl].tolist(),
+                                                 track.height_m[sl].tolist())):
+            yield (t, _FIX, k, a + j, NavSatFix(
+                header=Header(stamp_ns=t, frame_id=frame), status=0, service=1,
+                latitude_deg=lat, longitude_deg=lon, altitude_m=h,
+                position_cov=np.diag(var[j]), position_cov_type=2))
 
 
 def _check_values(path: object, name: str, traj: Trajectory) -> None:

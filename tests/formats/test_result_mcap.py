@@ -1,7 +1,9 @@
-"""Result MCAP: read back with mcap + mcap_ros2 and with rosbags; ROS covariance convention."""
+"""Result MCAP: read back with mcap + mcap_ros2 and with rosbags; ROS covariance convention;
+NavSatFix streams of geo tracks."""
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -14,6 +16,7 @@ from scipy.spatial.transform import Rotation
 from formats.errors import DataError, UsageError
 from formats.records import Trajectory
 from formats.result_mcap import ros_covariances, write_result_mcap
+from formats.track_io import GeoTrack
 
 BODY_ORDER = ("roll", "pitch", "yaw", "x", "y", "z")
 TO_ROS = [3, 4, 5, 0, 1, 2]  # ROS index i <- our index TO_ROS[i]
@@ -188,3 +191,94 @@ def test_stamps_going_backwards_are_refused(tmp_path: Path) -> None:
     with pytest.raises(DataError, match="stamps go backwards at pose 2"):
         write_result_mcap(tmp_path / "r.mcap", {"a": traj})
     assert not (tmp_path / "r.mcap").exists()
+
+
+# --- geo tracks: sensor_msgs/NavSatFix per track ------------------------------------------------
+
+def geo_track(rng: np.random.Generator, t_ns: np.ndarray, name: str = "ekfi") -> GeoTrack:
+    n = len(t_ns)
+    enu = np.cumsum(rng.normal(size=(n, 3)), axis=0)
+    return GeoTrack(t_ns=np.asarray(t_ns, dtype=np.int64),
+                    lat_deg=48.1 + enu[:, 1] * 9e-6, lon_deg=11.5 + enu[:, 0] * 1.3e-5,
+                    height_m=520.0 + enu[:, 2], enu=enu,
+                    sigma_enu=rng.uniform(0.01, 5.0, size=(n, 3)),
+                    speed_mps=rng.uniform(0, 3, n), heading_deg=rng.uniform(0, 360, n),
+                    origin_geodetic=(48.1, 11.5, 520.0), name=name)
+
+
+def test_geo_tracks_are_navsatfix_streams_in_log_time_order(tmp_path: Path) -> None:
+    rng = np.random.default_rng(40)
+    trajs = {"iekf": estimate(rng, 5000, 10**18)}  # > one chunk of 4096
+    # the fused track shares the estimate's stamps (ties), a second one has stamps of its own
+    geo = {"iekf": geo_track(rng, trajs["iekf"].t_ns),
+           "ekf_gps": geo_track(rng, 10**18 + np.cumsum(rng.integers(1, 10**8, 4500)))}
+    path = tmp_path / "result.mcap"
+    write_result_mcap(path, trajs, geo_tracks=geo, fix_frame_id="base_link")
+
+    with open(path, "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        schemas = {ch.topic: sch.name for sch, ch, _ in reader.iter_messages()}
+    assert schemas == {"/scanloc/iekf/pose": "geometry_msgs/msg/PoseWithCovarianceStamped",
+                       "/scanloc/iekf/path": "nav_msgs/msg/Path",
+                       "/scanloc/iekf/fix": "sensor_msgs/msg/NavSatFix",
+                       "/scanloc/ekf_gps/fix": "sensor_msgs/msg/NavSatFix"}
+    msgs = messages_mcap(path)
+    log_times = [t for _, t, _ in msgs]
+    assert log_times == sorted(log_times)  # one stream, merged in log-time order
+    order = {"pose": 0, "fix": 1, "path": 2}
+    keys = [(t, order[topic.rsplit("/", 1)[1]]) for topic, t, _ in msgs]
+    assert keys == sorted(keys)  # at one stamp: pose, then fix, then path
+
+    for name, track in geo.items():
+        fixes = [(t, m) for topic, t, m in msgs if topic == f"/scanloc/{name}/fix"]
+        assert len(fixes) == len(track)
+        for i, (t, m) in enumerate(fixes):
+            assert t == m.header.stamp.sec * 10**9 + m.header.stamp.nanosec == track.t_ns[i]
+            assert m.header.frame_id == "base_link"
+            assert (m.status.status, m.status.service) == (0, 1)
+            assert (m.latitude, m.longitude, m.altitude) == (
+                track.lat_deg[i], track.lon_deg[i], track.height_m[i])
+            cov = np.asarray(m.position_covariance)
+            assert cov.tolist() == np.diag(track.sigma_enu[i] ** 2).reshape(9).tolist()
+            assert m.position_covariance_type == 2
+    poses = [m for topic, _, m in msgs if topic == "/scanloc/iekf/pose"]
+    assert len(poses) == len(trajs["iekf"])
+
+    with AnyReader([path]) as bag:  # rosbags reads it too
+        conns = [c for c in bag.connections if c.topic == "/scanloc/ekf_gps/fix"]
+        last = [bag.deserialize(raw, c.msgtype) for c, _, raw in bag.messages(conns)][-1]
+    assert last.latitude == geo["ekf_gps"].lat_deg[-1]
+
+
+def test_without_geo_tracks_the_bytes_are_unchanged(tmp_path: Path) -> None:
+    traj = estimate(np.random.default_rng(41), 30, 0)
+    write_result_mcap(tmp_path / "a.mcap", {"iekf": traj})
+    write_result_mcap(tmp_path / "b.mcap", {"iekf": traj}, geo_tracks={})
+    write_result_mcap(tmp_path / "c.mcap", {"iekf": traj}, geo_tracks=None, fix_frame_id="gps")
+    a = (tmp_path / "a.mcap").read_bytes()
+    assert a == (tmp_path / "b.mcap").read_bytes() == (tmp_path / "c.mcap").read_bytes()
+    # a geo track alone (no pose estimate) is fine too, and deterministic
+    track = geo_track(np.random.default_rng(42), np.arange(5, dtype=np.int64) * 10**8)
+    write_result_mcap(tmp_path / "d.mcap", {}, geo_tracks={"ekfi": track})
+    write_result_mcap(tmp_path / "e.mcap", {}, geo_tracks={"ekfi": track})
+    assert (tmp_path / "d.mcap").read_bytes() == (tmp_path / "e.mcap").read_bytes()
+    topics = [topic for topic, _, _ in messages_mcap(tmp_path / "d.mcap")]
+    assert topics == ["/scanloc/ekfi/fix"] * 5
+
+
+def test_bad_geo_tracks(tmp_path: Path) -> None:
+    rng = np.random.default_rng(43)
+    track = geo_track(rng, np.arange(4, dtype=np.int64) + 10)
+    out = tmp_path / "r.mcap"
+    with pytest.raises(UsageError, match="estimate name 'a b'"):
+        write_result_mcap(out, {}, geo_tracks={"a b": track})
+    sig = track.sigma_enu.copy()
+    sig[2, 0] = np.nan
+    with pytest.raises(DataError, match="geo track ekfi: track 'ekfi': sample #2: sigma_enu is "
+                                        "not finite"):
+        write_result_mcap(out, {}, geo_tracks={"ekfi": dataclasses.replace(track,
+                                                                           sigma_enu=sig)})
+    with pytest.raises(DataError, match="MCAP log times must be >= 0 ns"):
+        write_result_mcap(out, {}, geo_tracks={"ekfi": dataclasses.replace(
+            track, t_ns=track.t_ns - 11)})
+    assert list(tmp_path.iterdir()) == []
