@@ -368,12 +368,16 @@ def decode_imu(msg: Any) -> r.Imu:
 def decode_navsatfix(msg: Any) -> r.NavSatFix:
     st = _f(msg, "status")
     status, cov_type = _int(st, "status"), _int(msg, "position_covariance_type")
+    # NaN position or covariance: what drivers publish without a fix (kept: the consumer counts
+    # and rejects such fixes); an infinite one is a bad value
     lat_lon = floats([_float(msg, "latitude"), _float(msg, "longitude")],
-                     what="NavSatFix lat/lon", finite=status >= 0)  # no fix (-1) may carry NaN
+                     what="NavSatFix lat/lon", finite=False)
     alt = _float(msg, "altitude")
-    if np.isinf(alt):
-        raise DecodeError("NavSatFix altitude is infinite")
-    cov = _mat(_f(msg, "position_covariance"), 3, "NavSatFix covariance", finite=cov_type != 0)
+    if np.isinf(alt) or np.isinf(lat_lon).any():
+        raise DecodeError("NavSatFix position is infinite")
+    cov = _mat(_f(msg, "position_covariance"), 3, "NavSatFix covariance", finite=False)
+    if np.isinf(cov).any():
+        raise DecodeError("NavSatFix covariance is infinite")
     return r.NavSatFix(header_of(msg), status, _int(st, "service"), float(lat_lon[0]),
                        float(lat_lon[1]), alt, cov, cov_type)
 

@@ -33,6 +33,7 @@ from formats.records import Trajectory
 # spec itself (see register)
 PIPELINES: dict[str, str | PipelineSpec] = {
     "icp": "pipelines.icp.spec:SPEC",
+    "gps-slam": "pipelines.gps_slam.spec:SPEC",
 }
 
 FRAME_ROLES = ("tf_static", "tf")  # read by the driver into RunContext.frames
@@ -79,8 +80,8 @@ class PipelineSpec:
             included where they matter).
         runner: ``"module:function"``, ``(RunContext) -> Runner``; it raises ``TopicError`` /
             ``ConfigError`` / ``UsageError`` for inputs it cannot use, before anything is read.
-        writer: ``"module:function"``, ``(out_dir, RunResult, plot_formats) -> (written,
-            plot_jobs)``: writes the pipeline's own files (atomically) and returns their names
+        writer: ``"module:function"``, ``(out_dir, RunResult, plot_formats, *, ground_truth)
+            -> (written, plot_jobs)``: writes the pipeline's own files (atomically) and returns their names
             relative to ``out_dir`` and the figure jobs (each ``() -> list[Path]``) for the
             driver to render beside the common ones.
         options: the pipeline's own command-line options.
@@ -113,11 +114,12 @@ class PipelineSpec:
     def make_runner(self, ctx: RunContext) -> Runner:
         return _load(self.runner)(ctx)
 
-    def write_extra(self, out_dir: Path, result: RunResult,
-                    plot_formats: tuple[str, ...]) -> tuple[list[str], list[Callable[[], list[Path]]]]:
+    def write_extra(self, out_dir: Path, result: RunResult, plot_formats: tuple[str, ...],
+                    ground_truth: Trajectory | None = None,
+                    ) -> tuple[list[str], list[Callable[[], list[Path]]]]:
         if self.writer is None:
             return [], []
-        return _load(self.writer)(out_dir, result, plot_formats)
+        return _load(self.writer)(out_dir, result, plot_formats, ground_truth=ground_truth)
 
     @property
     def roles(self) -> tuple[str, ...]:
@@ -166,6 +168,8 @@ class RunResult:
         notes: what a user should know about the run (manifest ``notes`` and the terminal).
         manifest: further manifest keys of this pipeline.
         data: anything the pipeline's writer needs.
+        geo_tracks: name -> ``formats.track_io.GeoTrack`` (WGS-84) of estimates that are
+            geo-referenced; the result MCAP carries each as a ``NavSatFix`` stream too.
         degraded: why the result should not be trusted as it is, though the run finished (e.g.
             most scans unusable, a fallback used where the log had data): manifest ``status``
             ``degraded``, a warning on the terminal, exit 0.
@@ -182,6 +186,7 @@ class RunResult:
     data: Any = None
     degraded: list[str] = field(default_factory=list)
     failed: str | None = None
+    geo_tracks: dict[str, Any] = field(default_factory=dict)
 
 
 class Runner(Protocol):

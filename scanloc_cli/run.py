@@ -328,12 +328,13 @@ def write_outputs(out_dir: Path, spec: registry.PipelineSpec, result: registry.R
         if traj.cov is not None:
             write_covariances(out_dir / f"covariance_{name}.npz", traj, extra_meta=traj.meta)
             written.append(f"covariance_{name}.npz")
-    own, own_plot_jobs = spec.write_extra(out_dir, result, plots)
+    own, own_plot_jobs = spec.write_extra(out_dir, result, plots, ground_truth)
     written += own
     if ground_truth is not None:
         write_tum(out_dir / "ground_truth.tum", ground_truth)
         written.append("ground_truth.tum")
-    write_result_mcap(out_dir / "result.mcap", trajs, frame_id=result.world_frame)
+    write_result_mcap(out_dir / "result.mcap", trajs, frame_id=result.world_frame,
+                      geo_tracks=result.geo_tracks or None)
     atomic_write_text(out_dir / "config.toml", dump_config(cfg, "toml"))
     written += ["result.mcap", "config.toml"]
     if plots and any(len(t) for t in trajs.values()):

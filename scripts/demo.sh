@@ -10,4 +10,11 @@ mkdir -p "$OUT"
 "$BIN/scanloc" run "$LOG" --pipeline icp --map sample_logs/kinect-line.map.ply --out "$OUT/run"
 "$BIN/scanloc" eval "$OUT/run" --gt "$LOG:/mocap/pose" --json "$OUT/eval.json" --plot "$OUT/eval_plots" \
     | tee "$OUT/eval.txt"
-echo "demo outputs in $OUT/: run/ (trajectories, covariances, gains, diagnostics, plots), eval.json, eval_plots/"
+# the GPS/INS/encoder integration filter on the outdoor sample log (its ENU truth is tangent at
+# the simulator's origin), scored against the log's ground truth
+GPS_LOG=sample_logs/outdoor-gps.bag
+"$BIN/scanloc" run "$GPS_LOG" --pipeline gps-slam --origin 50.8466,4.3528,60 --out "$OUT/gps_run"
+"$BIN/scanloc" eval "$OUT/gps_run" --gt "$OUT/gps_run/ground_truth.tum" --json "$OUT/gps_eval.json" \
+    | tee "$OUT/gps_eval.txt"
+echo "demo outputs in $OUT/: run/ (trajectories, covariances, gains, diagnostics, plots), eval.json, eval_plots/,"
+echo "  gps_run/ (EKF-I and GPS trajectories, track_ekfi.csv/.geojson, plots), gps_eval.json"

@@ -18,6 +18,15 @@ AXES = ("east", "north", "up")
 OUTAGE_STYLE = {"color": "orange", "alpha": 0.18, "linewidth": 0}
 
 
+def _broken(t: np.ndarray, *ys: np.ndarray) -> tuple[np.ndarray, ...]:
+    """Insert NaN where samples are more than 5 median periods apart (no line across a gap)."""
+    if len(t) < 3:
+        return (t, *ys)
+    gaps = np.flatnonzero(np.diff(t) > 5 * np.median(np.diff(t))) + 1
+    return (np.insert(t.astype(float), gaps, np.nan),
+            *(np.insert(y.astype(float), gaps, np.nan, axis=0) for y in ys))
+
+
 def _shade(ax: plt.Axes, outages_s: Sequence[tuple[float, float]], label: bool) -> None:
     for k, (a, b) in enumerate(outages_s):
         ax.axvspan(a, b, label="GPS outage" if label and k == 0 else None, **OUTAGE_STYLE)
@@ -35,6 +44,8 @@ def plot_position_errors(out: Path, series: Mapping[str, tuple[np.ndarray, np.nd
     fig, axes = plt.subplots(3, 1, figsize=(9, 8), sharex=True)
     for c, (name, (t, err, sig)) in enumerate(series.items()):
         sl = thin(len(t))
+        t, err, sig = _broken(t[sl], err[sl], sig[sl])
+        sl = slice(None)
         color = f"C{c}"
         for k, ax in enumerate(axes):
             ax.plot(t[sl], err[sl, k], color=color, linewidth=0.9, label=f"{name} error")

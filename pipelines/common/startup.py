@@ -39,6 +39,10 @@ class StartHold:
         """True when the held inputs span ``max_span_s`` or more."""
         return bool(self._items) and self._newest - self._items[0][1] >= self.max_span_ns
 
+    def items(self) -> list[Held]:
+        """What is held, oldest first (a copy)."""
+        return list(self._items)
+
     def peek(self) -> Held:
         return self._items[0]
 

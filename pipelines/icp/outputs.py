@@ -40,7 +40,8 @@ def diagnostics_columns(diag: Any) -> dict[str, Any]:
     return cols
 
 
-def write_icp_outputs(out_dir: Path, result: RunResult, plot_formats: tuple[str, ...]
+def write_icp_outputs(out_dir: Path, result: RunResult, plot_formats: tuple[str, ...],
+                      ground_truth: Any = None,
                       ) -> tuple[list[str], list[Callable[[], list[Path]]]]:
     """Write the gains and the ICP diagnostics; return their names and the two figure jobs."""
     res = result.data  # pipelines.icp.runner.IcpRunResult

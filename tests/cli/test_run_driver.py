@@ -261,14 +261,15 @@ def test_help_config_and_listing_come_from_the_registry(tmp_path: Path, circle_l
     text = scanloc("run", "--help").output
     assert "deadreckon: dead reckoning of /odom (a test's pipeline)." in text
     assert "[deadreckon] Scale the twists." in text and "[icp]" in text
-    assert "--pipeline [icp|deadreckon]" in text
+    assert "--pipeline [" in text and "|deadreckon]" in text
     res = scanloc("config", "show", "deadreckon")
     assert res.exit_code == 0 and res.output == "sigma_v_mps = 0.05\n"
     res = scanloc("pipelines", "deadreckon", "--json", "--log", circle_log)
     doc = json.loads(res.output)
     assert doc["topics"] == {"odom": "/odom", "ground_truth": "/mocap/pose"} and doc["runnable"]
     res = scanloc("run", circle_log, "--pipeline", "nope", "--out", tmp_path / "o")
-    assert res.exit_code == 2 and "'nope' is not a pipeline; choose from icp, deadreckon" in res.output
+    assert res.exit_code == 2 and "'nope' is not a pipeline; choose from icp, " in res.output
+    assert "deadreckon" in res.output.splitlines()[-1]
 
 
 @pytest.mark.parametrize("pipeline,args", [

@@ -1,0 +1,60 @@
+"""What ``scanloc run --pipeline gps-slam`` uses beside the filter's own parameters."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from pipelines.common.checks import Rule, check_fields, choice, number, optional
+from pipelines.gps_slam.config import InsConfig
+
+ODOMETRY_SOURCES = ("auto", "wheel_encoders", "odom", "none")
+
+
+@dataclass(frozen=True)
+class GpsSlamRunConfig:
+    """Everything the run uses; ``ins`` holds the integration filter's parameters.
+
+    Attributes:
+        ins: noise densities, biases, gates, initial uncertainty (:class:`InsConfig`).
+        odometry: body-velocity source: ``auto`` (wheel encoders, else Odometry twist, else
+            none), ``wheel_encoders``, ``odom`` or ``none``.
+        use_imu: strapdown on the log's IMU; without one (or ``false``) the filter dead-reckons
+            on the odometry (a planar unicycle) and says so.
+        kappa1_counts_per_m: encoder counts per metre of wheel travel (κ1, Berrabah et al. 2011,
+            eq. 10); the simulator's default.
+        kappa2_track_m: distance between the wheels (κ2), m.
+        body_frame: the robot body frame of the TF lookups (IMU, antenna).
+        output_rate_hz: rate of the written trajectory (the filter runs at the IMU rate).
+        initial_yaw_deg: initial heading, degrees counter-clockwise from east; ``None``: from
+            the IMU's orientation when it has one, else from the first metres of GPS motion.
+        start_wait_s: how long (message time) the run may wait for what it needs to start (a
+            fix, then a heading); beyond it the run stops with a message saying what is missing.
+    """
+
+    ins: InsConfig = field(default_factory=InsConfig)
+    odometry: str = "auto"
+    use_imu: bool = True
+    kappa1_counts_per_m: float = 3260.0
+    kappa2_track_m: float = 0.60
+    body_frame: str = "base_link"
+    output_rate_hz: float = 10.0
+    initial_yaw_deg: float | None = None
+    start_wait_s: float = 60.0
+
+    def __post_init__(self) -> None:
+        check_fields(self, {
+            "ins": Rule("config", cls=InsConfig),
+            "odometry": choice(*ODOMETRY_SOURCES),
+            "use_imu": Rule("bool"),
+            "kappa1_counts_per_m": number(gt=0),
+            "kappa2_track_m": number(gt=0),
+            "body_frame": Rule("text"),
+            "output_rate_hz": number(gt=0, le=1000),
+            "initial_yaw_deg": optional(number(ge=-360, le=360)),
+            "start_wait_s": number(gt=0, le=3600),
+        })
+
+    @classmethod
+    def paper(cls) -> GpsSlamRunConfig:
+        """The paper's filter settings (:meth:`InsConfig.paper`), everything else default."""
+        return cls(ins=InsConfig.paper())

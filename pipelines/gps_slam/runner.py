@@ -1,0 +1,472 @@
+"""Drive the integration filter EKF-I from decoded log messages (``scanloc run --pipeline gps-slam``).
+
+The caller (the run driver) feeds the messages of the roles below in time order; this module
+turns each into the filter's inputs (``pipelines.gps_slam.ins``) and gathers the result.
+
+====================== ===================================================================
+role                   use
+====================== ===================================================================
+``gps``                NavSatFix -> ENU position update (``gnss.to_fix``: no-fix, NaN and bad
+                       covariances rejected and counted; the innovation gate counted)
+``imu``                gyro and specific force, rotated into the body frame (TF
+                       ``body_frame`` -> the IMU's frame) -> strapdown at the IMU rate
+``wheel_encoders``     cumulative counts of the joints ``*left*`` / ``*right*`` -> forward
+                       speed and yaw rate (Berrabah et al. 2011, eq. 10) -> body-velocity
+                       update (+ the non-holonomic constraint); without IMU: dead reckoning
+``odom``               nav_msgs/Odometry body twist, the same way
+====================== ===================================================================
+
+Frames: the filter's position is the IMU's; the antenna lever arm (``body_frame`` -> the fix's
+frame) and the wheel axle (the body origin) are taken relative to it from TF; the written pose
+is the body frame's. The local ENU frame is tangent at ``--origin``, else at the first valid
+fix.
+
+The start (one pass, no second read): inputs are held (bounded, ``start_wait_s``) until the first
+valid fix gives the position, the IMU's first ``align_window_s`` the roll, pitch and gyro bias
+(a start at rest), and the heading is known — ``initial_yaw_deg``, an IMU orientation, or the
+direction of the first ``heading_min_travel_m`` of GPS motion, carried back to the start with the
+yaw turned meanwhile (gyro or wheels). Then the held inputs after the first fix are replayed.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from formats import records as r
+from formats.errors import PipelineError, TopicError
+from pipelines import lie
+from pipelines.common.frames import FrameTree
+from pipelines.common.rows import Columns, RowsFactory
+from pipelines.common.startup import StartHold
+from pipelines.geodesy import LocalTangentPlane, normal_gravity_ms2
+from pipelines.gps_slam import gnss
+from pipelines.gps_slam.ins import (
+    ErrorStateIns,
+    InsState,
+    align_stationary,
+    wheel_twist,
+)
+from pipelines.gps_slam.runconfig import GpsSlamRunConfig
+from pipelines.registry import RunContext, RunResult
+
+TRACK_COLUMNS: dict[str, tuple[tuple[int, ...], type]] = {
+    "t_ns": ((), np.int64), "xyz": ((3,), np.float64), "quat_xyzw": ((4,), np.float64),
+    "P_body": ((6, 6), np.float64), "v_enu": ((3,), np.float64),
+    "sigma_enu": ((3,), np.float64), "b_g": ((3,), np.float64), "b_a": ((3,), np.float64),
+    "b_gps": ((3,), np.float64), "sigma_b": ((9,), np.float64),
+}
+FIX_COLUMNS: dict[str, tuple[tuple[int, ...], type]] = {
+    "t_ns": ((), np.int64), "enu": ((3,), np.float64), "cov": ((3, 3), np.float64),
+    "lla": ((3,), np.float64),
+}
+UNKNOWN_ROTATION_VAR = math.pi ** 2  # a fix says nothing about the attitude: 1σ = 180°
+
+
+def choose_odometry(cfg: GpsSlamRunConfig, available: Mapping[str, str]) -> str:
+    if cfg.odometry != "auto":
+        if cfg.odometry != "none" and cfg.odometry not in available:
+            raise TopicError(f"odometry={cfg.odometry!r} requested but the log has no such topic")
+        return cfg.odometry
+    return next((k for k in ("wheel_encoders", "odom") if k in available), "none")
+
+
+@dataclass
+class GpsSlamResult:
+    """What the writer needs beside the trajectories."""
+
+    track: Columns
+    fixes: Columns
+    dropped: Columns
+    origin: tuple[float, float, float]
+    outages_ns: list[tuple[int, int]]
+    t0_ns: int
+    notes: list[str] = field(default_factory=list)
+
+
+class GpsSlamRun:
+    """Feed messages one at a time (:meth:`feed`), then take :meth:`result`."""
+
+    def __init__(self, cfg: GpsSlamRunConfig, *, roles: Mapping[str, str], frames: FrameTree,
+                 rows: RowsFactory | None = None,
+                 origin: tuple[float, float, float] | None = None,
+                 outages_s: list[tuple[float, float]] | None = None) -> None:
+        self.cfg = cfg
+        self.frames = frames
+        self.odometry_source = choose_odometry(cfg, roles)
+        self.use_imu = cfg.use_imu and "imu" in roles
+        self.roles_read = tuple(k for k in roles if k == "gps" or (k == "imu" and self.use_imu)
+                                or k == self.odometry_source)
+        self.origin = origin
+        self.ltp = LocalTangentPlane(*origin) if origin is not None else None
+        self.outages = gnss.OutageWindows(outages_s or [])
+        self.hold = StartHold(cfg.start_wait_s)
+        self.ins: ErrorStateIns | None = None
+        self.counts: Counter[str] = Counter()
+        self.notes: list[str] = []
+        self.track = Columns(TRACK_COLUMNS, rows)
+        self.fixes = Columns(FIX_COLUMNS, rows)
+        self.dropped = Columns(FIX_COLUMNS, rows)
+        self._imu_last: tuple[np.ndarray, np.ndarray] | None = None
+        self._wheels_last: tuple[int, float, float] | None = None
+        self._twist_last = (0.0, 0.0)  # the odometry held between samples (no IMU)
+        self._wheel_idx: tuple[int, int] | None = None
+        self._R_body_imu: np.ndarray | None = None
+        self._l_imu = np.zeros(3)  # IMU position in the body frame
+        self._l_gps: dict[str, np.ndarray] = {}
+        self._next_out_ns: int | None = None
+        self._t_first: int | None = None
+        if not self.use_imu:
+            self.notes.append("no IMU used: the filter dead-reckons on the odometry"
+                              if self.odometry_source != "none" else
+                              "neither IMU nor odometry: the fixes alone, with a random-walk model")
+        if self.odometry_source == "none" and self.use_imu:
+            self.notes.append("no wheel odometry: the IMU alone between fixes")
+
+    # --- frames ----------------------------------------------------------------------------
+    def _imu_extrinsic(self, frame: str) -> np.ndarray:
+        if self._R_body_imu is None:
+            T = self.frames.lookup(self.cfg.body_frame, frame) if frame else None
+            if T is None:
+                T = np.eye(4)
+                if frame and frame != self.cfg.body_frame:
+                    self.notes.append(f"no transform {self.cfg.body_frame} -> {frame}: the IMU "
+                                      "is taken as aligned with the body frame")
+            self._R_body_imu, self._l_imu = T[:3, :3], T[:3, 3]
+        return self._R_body_imu
+
+    def _gps_lever(self, frame: str) -> np.ndarray:
+        """The antenna's position relative to the IMU, body frame."""
+        if frame not in self._l_gps:
+            T = self.frames.lookup(self.cfg.body_frame, frame) if frame else None
+            if T is None and frame and frame != self.cfg.body_frame:
+                self.notes.append(f"no transform {self.cfg.body_frame} -> {frame}: the antenna "
+                                  "is taken at the body origin")
+            self._l_gps[frame] = (np.zeros(3) if T is None else T[:3, 3]) - self._l_imu
+        return self._l_gps[frame]
+
+    # --- feeding ----------------------------------------------------------------------------
+    def feed(self, role: str, t_ns: int, record: Any) -> bool:
+        """Use one message; returns False if it was not usable (the caller counts it)."""
+        if role not in self.roles_read:
+            return False
+        if self._t_first is None:
+            self._t_first = t_ns
+            self.outages.start(t_ns)
+        if role == "gps":
+            self.counts["fixes"] += 1
+            if self.outages.inside(t_ns):
+                self._drop_fix(t_ns, record)
+                return True
+        if self.ins is None:
+            self.hold.push(role, t_ns, record)
+            self._try_start()
+            return True
+        return self._dispatch(role, t_ns, record)
+
+    def _drop_fix(self, t_ns: int, record: r.NavSatFix) -> None:
+        self.counts["fixes_dropped_outage"] += 1
+        if self.ltp is not None:
+            fix = gnss.to_fix(record, t_ns, self.ltp, self.cfg.ins.gps_fallback_sigma_m)
+            if isinstance(fix, gnss.Fix):
+                self.dropped.append_row({"t_ns": t_ns, "enu": fix.enu, "cov": fix.cov_enu,
+                                         "lla": (fix.lat_deg, fix.lon_deg, fix.height_m)})
+
+    def _fix(self, t_ns: int, record: r.NavSatFix) -> gnss.Fix | None:
+        assert self.ltp is not None  # set at the start
+        fix = gnss.to_fix(record, t_ns, self.ltp, self.cfg.ins.gps_fallback_sigma_m)
+        if isinstance(fix, str):
+            self.counts[f"fixes_{fix}"] += 1
+            return None
+        if not fix.cov_reported:
+            self.counts["fixes_fallback_covariance"] += 1
+        return fix
+
+    # --- start --------------------------------------------------------------------------------
+    def _try_start(self, final: bool = False) -> None:
+        items = self.hold.items()
+        first = None
+        for k, (role, t, rec) in enumerate(items):
+            if role == "gps":
+                fix = self._fix_peek(t, rec)
+                if fix is not None:
+                    first = (k, fix)
+                    break
+        if first is None:
+            while self.hold.full():
+                self.hold.drop_oldest()
+            if final and items:
+                raise PipelineError(self._no_fix_message())
+            return
+        k0, fix0 = first
+        yaw = self._initial_yaw(items, k0, fix0, final)
+        if yaw is None:
+            if self.hold.full() or final:
+                raise PipelineError(
+                    f"gps-slam: no initial heading within {self.cfg.start_wait_s:g} s: the IMU has "
+                    "no orientation and the fixes did not move "
+                    f"{self.cfg.ins.heading_min_travel_m:g} m; set --set initial_yaw_deg=DEG")
+            return
+        self._start(items, k0, fix0, yaw)
+
+    def _fix_peek(self, t_ns: int, record: r.NavSatFix) -> gnss.Fix | None:
+        ltp = self.ltp
+        if ltp is None:
+            lla = gnss.fix_position(record)
+            if isinstance(lla, str):
+                return None
+            ltp = LocalTangentPlane(*lla)
+        fix = gnss.to_fix(record, t_ns, ltp, self.cfg.ins.gps_fallback_sigma_m)
+        return fix if isinstance(fix, gnss.Fix) else None
+
+    def _no_fix_message(self) -> str:
+        bad = {k[6:]: v for k, v in self.counts.items() if k.startswith("fixes_") and v}
+        return (f"gps-slam: no valid GPS fix to start from ({self.counts['fixes']} fixes read"
+                + (f"; rejected: {bad}" if bad else "") + ")")
+
+    def _yaw_turned(self, items: list, t_from: int, t_to: int) -> float:
+        """Yaw turned between two times, from the held gyro (else wheel) samples, rad."""
+        turned, last_t = 0.0, None
+        for role, t, rec in items:
+            if not (t_from <= t <= t_to):
+                continue
+            if role == "imu" and self.use_imu:
+                w = self._imu_extrinsic(rec.header.frame_id) @ np.asarray(rec.angular_velocity)
+                if last_t is not None:
+                    turned += float(w[2]) * (t - last_t) * 1e-9
+                last_t = t
+        return turned
+
+    def _initial_yaw(self, items: list, k0: int, fix0: gnss.Fix, final: bool) -> float | None:
+        if self.cfg.initial_yaw_deg is not None:
+            return math.radians(self.cfg.initial_yaw_deg)
+        for role, _, rec in items:
+            if role == "imu" and rec.orientation_cov[0, 0] >= 0 and np.any(rec.quat_xyzw):
+                R = lie.quat_to_matrix(np.asarray(rec.quat_xyzw)) @ self._imu_extrinsic(
+                    rec.header.frame_id).T
+                self.notes.append("initial heading from the IMU orientation")
+                return math.atan2(R[1, 0], R[0, 0])
+        need = self.cfg.ins.heading_min_travel_m
+        for role, t, rec in items[k0 + 1:]:
+            if role != "gps":
+                continue
+            fix = self._fix_peek(t, rec)
+            if fix is None:
+                continue
+            d = fix.enu[:2] - fix0.enu[:2]
+            if float(np.hypot(*d)) >= need:
+                t_mid = (fix0.t_ns + t) // 2
+                yaw = math.atan2(d[1], d[0]) - self._yaw_turned(items, fix0.t_ns, t_mid)
+                self.notes.append(f"initial heading {math.degrees(yaw):.1f}° from the first "
+                                  f"{float(np.hypot(*d)):.1f} m of GPS motion")
+                return yaw
+        return None
+
+    def _start(self, items: list, k0: int, fix0: gnss.Fix, yaw: float) -> None:
+        cfg = self.cfg
+        if self.ltp is None:  # the frame is tangent at the first valid fix
+            self.origin = (fix0.lat_deg, fix0.lon_deg, fix0.height_m)
+            self.ltp = LocalTangentPlane(*self.origin)
+            self.notes.append(f"local ENU frame tangent at the first valid fix {list(self.origin)} "
+                              "(lat, lon deg, height m)")
+        imu = [(t, rec) for role, t, rec in items if role == "imu" and self.use_imu
+               and t <= fix0.t_ns + int(cfg.ins.align_window_s * 1e9)]
+        roll = pitch = 0.0
+        b_g = np.zeros(3)
+        if imu:
+            R_bi = self._imu_extrinsic(imu[0][1].header.frame_id)
+            f = np.array([R_bi @ np.asarray(rec.linear_acceleration) for _, rec in imu])
+            w = np.array([R_bi @ np.asarray(rec.angular_velocity) for _, rec in imu])
+            roll, pitch, b_g = align_stationary(f, w)
+        R0 = (lie.so3_exp(np.array([0.0, 0.0, yaw])) @ lie.so3_exp(np.array([0.0, pitch, 0.0]))
+              @ lie.so3_exp(np.array([roll, 0.0, 0.0])))
+        lever = self._gps_lever(items[k0][2].header.frame_id)
+        state = InsState(t_ns=fix0.t_ns, p_enu=fix0.enu - R0 @ lever, v_enu=np.zeros(3),
+                         R_enu_body=R0, b_g=np.asarray(b_g, dtype=np.float64), b_a=np.zeros(3),
+                         b_gps=np.zeros(3))
+        lat, _, alt = self.origin if self.origin is not None else (fix0.lat_deg, 0.0, fix0.height_m)
+        self.ins = ErrorStateIns(cfg.ins, state, gravity_ms2=float(normal_gravity_ms2(lat, alt)))
+        self.counts["fixes_used"] += 1
+        self._record_fix(fix0)
+        self._next_out_ns = fix0.t_ns
+        self._record()
+        # the held inputs after the first fix are replayed; the ones before it only aligned
+        self.counts["inputs_before_start"] += k0
+        for role, t, rec in items[k0 + 1:]:
+            self._dispatch(role, t, rec)
+        while self.hold:
+            self.hold.pop()
+
+    # --- running ------------------------------------------------------------------------------
+    def _advance(self, t_ns: int) -> None:
+        """Bring the filter to ``t_ns`` (the last IMU sample held) and record what is due."""
+        assert self.ins is not None
+        if t_ns > self.ins.state.t_ns:
+            if self.use_imu and self._imu_last is not None:
+                self.ins.propagate_imu(t_ns, *self._imu_last)
+            elif not self.use_imu:
+                v, w = self._twist_last
+                ins = self.cfg.ins
+                self.ins.propagate_kinematic(t_ns, v, w, ins.wheel_sigma_mps,
+                                             ins.wheel_sigma_radps)
+        self._record()
+
+    def _dispatch(self, role: str, t_ns: int, record: Any) -> bool:
+        assert self.ins is not None
+        if t_ns < self.ins.state.t_ns:
+            return False  # before the filter's time: it cannot be applied
+        if role == "imu":
+            R_bi = self._imu_extrinsic(record.header.frame_id)
+            w = R_bi @ np.asarray(record.angular_velocity, dtype=np.float64)
+            f = R_bi @ np.asarray(record.linear_acceleration, dtype=np.float64)
+            if self._imu_last is None:
+                self._imu_last = (w, f)
+            self._advance(t_ns)
+            self._imu_last = (w, f)
+            self.counts["imu_samples"] += 1
+            return True
+        if role == "gps":
+            return self._gps(t_ns, record)
+        twist = self._twist(role, t_ns, record)
+        if twist is None:
+            return True
+        self._advance(t_ns)
+        v, w = twist
+        self._twist_last = (v, w)
+        if self.use_imu:
+            ins = self.cfg.ins
+            omega = np.array([0.0, 0.0, w]) if self._imu_last is None else \
+                self._imu_last[0] - self.ins.state.b_g
+            self.ins.update_body_velocity(np.array([v]),
+                                          np.array([[ins.wheel_sigma_mps ** 2]]),
+                                          omega, -self._l_imu, axes=(0,))
+            if ins.nonholonomic:
+                self.ins.update_body_velocity(np.zeros(2), np.eye(2) * ins.nhc_sigma_mps ** 2,
+                                              omega, -self._l_imu, axes=(1, 2))
+                self.counts["nhc_updates"] += 1
+        self.counts["odometry_steps"] += 1
+        return True
+
+    def _twist(self, role: str, t_ns: int, record: Any) -> tuple[float, float] | None:
+        if role == "odom":
+            return float(record.linear[0]), float(record.angular[2])
+        if self._wheel_idx is None:
+            names = [n.lower() for n in record.name]
+            left = [i for i, n in enumerate(names) if "left" in n]
+            right = [i for i, n in enumerate(names) if "right" in n]
+            if len(left) != 1 or len(right) != 1:
+                raise PipelineError("wheel encoders: need one joint named *left* and one "
+                                    f"*right*, got {list(record.name)}")
+            self._wheel_idx = (left[0], right[0])
+        i, j = self._wheel_idx
+        if record.position.shape[0] <= max(i, j):
+            return None
+        left, right = float(record.position[i]), float(record.position[j])
+        last, self._wheels_last = self._wheels_last, (t_ns, left, right)
+        if last is None or t_ns <= last[0]:
+            return None
+        return wheel_twist(left - last[1], right - last[2], (t_ns - last[0]) * 1e-9,
+                           self.cfg.kappa1_counts_per_m, self.cfg.kappa2_track_m)
+
+    def _gps(self, t_ns: int, record: r.NavSatFix) -> bool:
+        assert self.ins is not None
+        fix = self._fix(t_ns, record)
+        if fix is None:
+            return True  # rejected and counted (status, NaN, covariance): not a bad message
+        self._advance(t_ns)
+        res = self.ins.update_gps(fix.enu, fix.cov_enu, self._gps_lever(record.header.frame_id))
+        self.counts["fixes_used" if res.accepted else "fixes_rejected_gate"] += 1
+        self._record_fix(fix)
+        self._record()
+        return True
+
+    def _record_fix(self, fix: gnss.Fix) -> None:
+        self.fixes.append_row({"t_ns": fix.t_ns, "enu": fix.enu, "cov": fix.cov_enu,
+                               "lla": (fix.lat_deg, fix.lon_deg, fix.height_m)})
+
+    def _record(self) -> None:
+        assert self.ins is not None and self._next_out_ns is not None
+        s = self.ins.state
+        if s.t_ns < self._next_out_ns:
+            return
+        self._next_out_ns = s.t_ns + int(round(1e9 / self.cfg.output_rate_hz))
+        R = s.R_enu_body
+        p_body = s.p_enu - R @ self._l_imu  # the body origin's position
+        P = self.ins.P
+        self.track.append_row({
+            "t_ns": s.t_ns, "xyz": p_body, "quat_xyzw": lie.matrix_to_quat(R),
+            "P_body": self.ins.pose_cov_body(), "v_enu": s.v_enu,
+            "sigma_enu": np.sqrt(np.diag(P)[0:3]), "b_g": s.b_g, "b_a": s.b_a, "b_gps": s.b_gps,
+            "sigma_b": np.sqrt(np.diag(P)[9:18])})
+
+    # --- result -------------------------------------------------------------------------------
+    def result(self) -> GpsSlamResult:
+        if self.ins is None:
+            self._try_start(final=True)
+        if self.ins is None:
+            raise PipelineError(self._no_fix_message())
+        return GpsSlamResult(self.track, self.fixes, self.dropped, self.origin,
+                             self.outages.absolute_ns(), self._t_first or 0, list(self.notes))
+
+    def close(self) -> None:
+        pass
+
+
+def _trajectories(res: GpsSlamResult) -> dict[str, r.Trajectory]:
+    tr, fx = res.track, res.fixes
+    ekfi = r.Trajectory(t_ns=tr.t_ns, xyz=tr.xyz, quat_xyzw=tr.quat_xyzw, frame_id="enu",
+                        cov=tr.P_body, cov_order=("roll", "pitch", "yaw", "x", "y", "z"),
+                        cov_frame="body", meta={"estimate": "EKF-I"})
+    cov = np.zeros((len(fx), 6, 6))
+    cov[:, :3, :3] = fx.cov
+    cov[:, 3:, 3:] = np.eye(3) * UNKNOWN_ROTATION_VAR
+    quat = np.tile([0.0, 0.0, 0.0, 1.0], (len(fx), 1))
+    gps = r.Trajectory(t_ns=fx.t_ns, xyz=fx.enu, quat_xyzw=quat, frame_id="enu", cov=cov,
+                       cov_order=("x", "y", "z", "rx", "ry", "rz"), cov_frame="world",
+                       meta={"estimate": "GPS fixes (orientation not measured: identity)"})
+    return {"ekfi": ekfi, "gps": gps}
+
+
+class GpsSlamPipeline:
+    """:class:`GpsSlamRun` behind the run driver's ``Runner`` contract."""
+
+    def __init__(self, run: GpsSlamRun) -> None:
+        self.run = run
+        self.roles_read = run.roles_read
+
+    def feed(self, role: str, t_ns: int, record: Any) -> bool:
+        return self.run.feed(role, t_ns, record)
+
+    def close(self) -> None:
+        self.run.close()
+
+    def result(self) -> RunResult:
+        res = self.run.result()
+        counts = dict(sorted(self.run.counts.items()))
+        degraded = []
+        if counts.get("fixes_rejected_gate", 0) > 0.2 * max(1, counts.get("fixes", 0)):
+            degraded.append(f"the innovation gate rejected {counts['fixes_rejected_gate']} of "
+                            f"{counts['fixes']} fixes")
+        from pipelines.gps_slam.outputs import geo_track
+
+        return RunResult(
+            trajectories=_trajectories(res), world_frame="enu", counts=counts,
+            notes=res.notes, degraded=degraded, geo_tracks={"ekfi": geo_track(res)},
+            manifest={"parts": ["ekf-i"], "origin_geodetic": list(res.origin),
+                      "odometry_source": self.run.odometry_source, "imu": self.run.use_imu,
+                      "gps_outages_s": self.run.outages.windows_s},
+            data=res)
+
+
+def make_runner(ctx: RunContext) -> GpsSlamPipeline:
+    """The runner of ``scanloc run --pipeline gps-slam``: options parsed, roles checked."""
+    cfg: GpsSlamRunConfig = ctx.cfg
+    origin = gnss.parse_origin(ctx.options["origin"]) if ctx.options.get("origin") else None
+    outages = gnss.parse_outages(ctx.options.get("gps_outage") or ())
+    return GpsSlamPipeline(GpsSlamRun(cfg, roles=ctx.roles, frames=ctx.frames, rows=ctx.rows,
+                                      origin=origin, outages_s=outages))

@@ -1,0 +1,172 @@
+"""``scanloc run --pipeline gps-slam`` (part 1, EKF-I) end to end on simulated outdoor logs written
+by the real writers, checked against the simulator's exact truth."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+from mcap.reader import make_reader
+from mcap_ros2.decoder import DecoderFactory
+
+from formats import records as r
+from formats.logwriter import LogWriter
+from formats.track_io import read_track_csv
+from formats.tum import read_tum
+from pipelines.simulation import outdoor
+from scanloc_cli.main import cli
+
+ORIGIN = "50.8466,4.3528,60"  # the simulator's ENU origin (its ground truth's frame)
+DURATION_S = 70.0
+OUTAGE = (40.0, 10.0)  # the simulated log's own outage: no fixes at all in 40-50 s
+
+
+def scanloc(*args: Any) -> Any:
+    return CliRunner().invoke(cli, [str(a) for a in args])
+
+
+@pytest.fixture(scope="module")
+def sim() -> list[tuple[str, int, Any]]:
+    log = outdoor.make(3, DURATION_S, camera_rate_hz=0.1, gps_outage_start_s=OUTAGE[0],
+                       gps_outage_s=OUTAGE[1])
+    return [m for m in log.messages if not m[0].startswith("/camera")]
+
+
+def write(path: Path, msgs: list[tuple[str, int, Any]]) -> Path:
+    with LogWriter(path, "mcap") as w:
+        for topic, t, rec in msgs:
+            w.write(topic, rec, t)
+    return path
+
+
+@pytest.fixture(scope="module")
+def log(sim, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return write(tmp_path_factory.mktemp("gps") / "outdoor.mcap", sim)
+
+
+def run_ok(log: Path, out: Path, *args: Any) -> dict[str, Any]:
+    res = scanloc("run", log, "--pipeline", "gps-slam", "--origin", ORIGIN, "--out", out, *args)
+    assert res.exit_code == 0, res.output
+    return json.loads((out / "manifest.json").read_text())
+
+
+def horizontal_errors(traj_path: Path, gt_path: Path) -> tuple[np.ndarray, np.ndarray]:
+    est, gt = read_tum(traj_path), read_tum(gt_path)
+    inside = (est.t_ns >= gt.t_ns[0]) & (est.t_ns <= gt.t_ns[-1])
+    t = est.t_ns[inside]
+    truth = np.column_stack([np.interp(t, gt.t_ns, gt.xyz[:, k]) for k in range(2)])
+    return t, np.linalg.norm(est.xyz[inside, :2] - truth, axis=1)
+
+
+@pytest.fixture(scope="module")
+def run(log: Path) -> Path:
+    out = log.parent / "out"
+    run_ok(log, out, "--no-plots")
+    return out
+
+
+def test_ekfi_beats_gps_alone_and_writes_every_output(run: Path) -> None:
+    m = json.loads((run / "manifest.json").read_text())
+    assert m["pipeline"] == "gps-slam" and m["status"] == "complete" and m["parts"] == ["ekf-i"]
+    assert m["origin_geodetic"] == [50.8466, 4.3528, 60.0] and m["imu"] is True
+    assert sorted(m["outputs"]) == sorted(p.name for p in run.iterdir())
+    _, e_ekf = horizontal_errors(run / "trajectory_ekfi.tum", run / "ground_truth.tum")
+    _, e_gps = horizontal_errors(run / "trajectory_gps.tum", run / "ground_truth.tum")
+    rms_ekf, rms_gps = np.sqrt(np.mean(e_ekf ** 2)), np.sqrt(np.mean(e_gps ** 2))
+    assert rms_ekf < rms_gps < 5.0, (rms_ekf, rms_gps)
+    assert m["counts"]["fixes_used"] > 0.9 * m["counts"]["fixes"]
+    track = read_track_csv(run / "track_ekfi.csv")
+    ekfi = read_tum(run / "trajectory_ekfi.tum")
+    assert np.array_equal(track.t_ns, ekfi.t_ns) and np.allclose(track.enu, ekfi.xyz)
+    doc = json.loads((run / "track_ekfi.geojson").read_text())
+    kinds = [f["geometry"]["type"] for f in doc["features"]]
+    assert doc["type"] == "FeatureCollection" and kinds.count("LineString") == 1
+    lon, lat = doc["features"][0]["geometry"]["coordinates"][0][:2]
+    assert abs(lat - 50.8466) < 1e-3 and abs(lon - 4.3528) < 1e-3  # RFC 7946: lon, lat
+    with (run / "result.mcap").open("rb") as f:
+        fixes = [msg for _, ch, _, msg in make_reader(f, decoder_factories=[DecoderFactory()])
+                 .iter_decoded_messages() if ch.topic == "/scanloc/ekfi/fix"]
+    assert len(fixes) == len(ekfi) and abs(fixes[0].latitude - 50.8466) < 1e-3
+
+
+def test_the_outage_error_stays_bounded(run: Path) -> None:
+    """Through the log's 10 s outage the filter dead-reckons on IMU and wheels."""
+    t, e = horizontal_errors(run / "trajectory_ekfi.tum", run / "ground_truth.tum")
+    t_s = (t - t[0]) * 1e-9
+    during = (t_s >= OUTAGE[0]) & (t_s < OUTAGE[0] + OUTAGE[1])
+    before = (t_s >= OUTAGE[0] - 1) & (t_s < OUTAGE[0])
+    growth = e[during].max() - e[before].mean()
+    assert growth < 1.0, growth
+
+
+def test_gps_outage_flag_drops_and_keeps_the_fixes(log: Path, tmp_path: Path) -> None:
+    m = run_ok(log, tmp_path / "o", "--no-plots", "--gps-outage", "55:5", "--gps-outage", "20:4")
+    dropped = read_tum(tmp_path / "o" / "gps_dropped.tum")
+    assert m["counts"]["fixes_dropped_outage"] == len(dropped) == 45  # 5 Hz: 20 + 25 fixes
+    assert m["gps_outages_s"] == [[20.0, 4.0], [55.0, 5.0]]
+    t_s = (dropped.t_ns - read_tum(tmp_path / "o" / "ground_truth.tum").t_ns[0]) * 1e-9
+    assert np.all(((t_s >= 20) & (t_s < 24)) | ((t_s >= 55) & (t_s < 60)))
+
+
+def _edit_fix(rec: r.NavSatFix, **kw: Any) -> r.NavSatFix:
+    import dataclasses
+
+    return dataclasses.replace(rec, **kw)
+
+
+def test_fixes_without_position_or_covariance_are_counted(sim, tmp_path: Path) -> None:
+    msgs, k = [], 0
+    for topic, t, rec in sim:
+        if topic == "/gps/fix":
+            if k == 20:
+                rec = _edit_fix(rec, latitude_deg=float("nan"))
+            elif k == 21:
+                rec = _edit_fix(rec, status=-1)
+            elif k == 22:
+                rec = _edit_fix(rec, position_cov_type=0, position_cov=np.zeros((3, 3)))
+            k += 1
+        msgs.append((topic, t, rec))
+    m = run_ok(write(tmp_path / "bad.mcap", msgs), tmp_path / "o", "--no-plots")
+    c = m["counts"]
+    assert c["fixes_not_finite"] == 1 and c["fixes_no_fix"] == 1
+    assert c["fixes_fallback_covariance"] == 1 and m["status"] == "complete"
+
+
+@pytest.mark.parametrize("drop,note", [
+    ("/imu/data", "dead-reckons on the odometry"),
+    ("/wheel_encoders", None),
+])
+def test_without_imu_or_without_encoders(sim, tmp_path: Path, drop: str, note: str | None) -> None:
+    msgs = [m for m in sim if m[0] != drop and not (drop == "/wheel_encoders" and m[0] == "/odom")]
+    m = run_ok(write(tmp_path / "part.mcap", msgs), tmp_path / "o", "--no-plots")
+    if note:
+        assert any(note in n for n in m["notes"]) and m["imu"] is False
+    else:
+        assert m["odometry_source"] == "none"
+    _, e = horizontal_errors(tmp_path / "o" / "trajectory_ekfi.tum",
+                             tmp_path / "o" / "ground_truth.tum")
+    assert np.sqrt(np.mean(e ** 2)) < 6.0
+
+
+def test_fixes_that_arrive_before_the_imu(sim, tmp_path: Path) -> None:
+    t0 = sim[0][1]
+    msgs = [m for m in sim if not (m[0] == "/imu/data" and m[1] < t0 + 2_000_000_000)]
+    m = run_ok(write(tmp_path / "late_imu.mcap", msgs), tmp_path / "o", "--no-plots")
+    assert m["status"] == "complete" and m["counts"]["imu_samples"] > 0
+
+
+def test_bad_options_and_a_log_without_a_valid_fix(log: Path, sim, tmp_path: Path) -> None:
+    base = ["run", log, "--pipeline", "gps-slam", "--out", tmp_path / "o"]
+    res = scanloc(*base, "--origin", "50.8,abc")
+    assert res.exit_code == 2 and "--origin '50.8,abc': expected LAT,LON,ALT" in res.output
+    res = scanloc(*base, "--gps-outage", "10")
+    assert res.exit_code == 2 and "--gps-outage '10': expected START:DURATION" in res.output
+    nofix = [(tp, t, _edit_fix(rec, status=-1) if tp == "/gps/fix" else rec) for tp, t, rec in sim]
+    res = scanloc("run", write(tmp_path / "nofix.mcap", nofix), "--pipeline", "gps-slam",
+                  "--out", tmp_path / "o2")
+    assert res.exit_code == 3 and "no valid GPS fix to start from" in res.output
+    assert not (tmp_path / "o").exists() and not (tmp_path / "o2").exists()
