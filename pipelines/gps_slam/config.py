@@ -2,7 +2,7 @@
 
 The paper gives the filter's structure (INS error-state mechanisation, eq. 7–9; wheel speed and
 yaw rate, eq. 10; a GPS bias state, eq. 5–6) but none of its noise values
-(``../shared/docs/algorithms.md`` §2). The defaults match the ``outdoor-gps`` simulator
+(see ``docs/references.md``). The defaults match the ``outdoor-gps`` simulator
 (``docs/simulate-outdoor-laser.md``, ``pipelines.simulation.imu.ImuNoise``).
 
 Noise densities from per-sample standard deviations: a white noise of std σ per sample at rate

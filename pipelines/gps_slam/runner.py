@@ -50,6 +50,8 @@ from pipelines.gps_slam.ins import (
     ErrorStateIns,
     InsState,
     align_stationary,
+    gps_white_covariance,
+    initial_covariance,
     wheel_twist,
 )
 from pipelines.gps_slam.runconfig import GpsSlamRunConfig
@@ -290,7 +292,8 @@ class GpsSlamRun:
                          R_enu_body=R0, b_g=np.asarray(b_g, dtype=np.float64), b_a=np.zeros(3),
                          b_gps=np.zeros(3))
         lat, _, alt = self.origin if self.origin is not None else (fix0.lat_deg, 0.0, fix0.height_m)
-        self.ins = ErrorStateIns(cfg.ins, state, gravity_ms2=float(normal_gravity_ms2(lat, alt)))
+        self.ins = ErrorStateIns(cfg.ins, state, self._initial_P(fix0),
+                                 gravity_ms2=float(normal_gravity_ms2(lat, alt)))
         self.counts["fixes_used"] += 1
         self._record_fix(fix0)
         self._next_out_ns = fix0.t_ns
@@ -301,6 +304,19 @@ class GpsSlamRun:
             self._dispatch(role, t, rec)
         while self.hold:
             self.hold.pop()
+
+    def _initial_P(self, fix0: gnss.Fix) -> np.ndarray:
+        """P0 of a start at the first fix: the position error is that fix's error, bias included,
+        so it is correlated with the bias state: ``δp = −(b + n)``, ``δb = b`` (b̂ = 0) gives
+        ``P_pp = σ_b² + σ_n²`` and ``P_pb = −σ_b²``."""
+        ins = self.cfg.ins
+        P = initial_covariance(ins)
+        var_b = np.square(np.asarray(ins.gps_bias_sigma_m, dtype=np.float64))
+        white = gps_white_covariance(fix0.cov_enu, ins.gps_bias_sigma_m) \
+            if ins.gps_covariance_includes_bias else fix0.cov_enu
+        P[0:3, 0:3] = white + np.diag(var_b)
+        P[0:3, 15:18] = P[15:18, 0:3] = -np.diag(var_b)
+        return P
 
     # --- running ------------------------------------------------------------------------------
     def _advance(self, t_ns: int) -> None:
