@@ -209,6 +209,24 @@ class Runner(Protocol):
     def close(self) -> None: ...
 
 
+class RunnerAdapter:
+    """A :class:`Runner` around a pipeline's own run object: ``feed`` and ``close`` pass through,
+    ``roles_read`` is the run's; a subclass builds :meth:`result` from ``run.result()``."""
+
+    def __init__(self, run: Any) -> None:
+        self.run = run
+        self.roles_read: tuple[str, ...] = tuple(run.roles_read)
+
+    def feed(self, role: str, t_ns: int, record: Any) -> bool:
+        return bool(self.run.feed(role, t_ns, record))
+
+    def close(self) -> None:
+        self.run.close()
+
+    def result(self) -> RunResult:
+        raise NotImplementedError
+
+
 def _load(target: Any) -> Any:
     """``"module:attribute"`` imported, or the object itself (a class or function given directly)."""
     if not isinstance(target, str):

@@ -9,6 +9,7 @@ from typing import Any, TypeVar
 import click
 
 from pipelines import registry
+from pipelines.common.checks import Limit
 
 F = TypeVar("F", bound=Callable[..., Any])
 
@@ -78,22 +79,14 @@ class FiniteFloat(click.ParamType):
 
     def __init__(self, lo: float | None = None, hi: float | None = None, *,
                  lo_open: bool = False, hi_open: bool = False) -> None:
-        self.lo, self.hi, self.lo_open, self.hi_open = lo, hi, lo_open, hi_open
-
-    def _range(self) -> str:
-        if self.hi is None:
-            return f"{'>' if self.lo_open else '>='} {self.lo:g}"
-        if self.lo is None:
-            return f"{'<' if self.hi_open else '<='} {self.hi:g}"
-        return (f"in {'(' if self.lo_open else '['}{self.lo:g}, "
-                f"{self.hi:g}{')' if self.hi_open else ']'}")
+        self.limit = Limit(lo, hi, lo_open, hi_open)
 
     def get_metavar(self, param: click.Parameter, *args: object, **kwargs: object) -> str:
         return "FLOAT"
 
     def convert(self, value: object, param: click.Parameter | None,
                 ctx: click.Context | None) -> float:
-        if isinstance(value, float) and math.isfinite(value) and self._inside(value):
+        if isinstance(value, float) and math.isfinite(value) and self.limit.ok(value):
             return value
         try:
             x = float(value)  # type: ignore[arg-type]
@@ -101,11 +94,6 @@ class FiniteFloat(click.ParamType):
             self.fail(f"{value!r} is not a number", param, ctx)
         if not math.isfinite(x):
             self.fail(f"{value!r} is not a finite number", param, ctx)
-        if not self._inside(x):
-            self.fail(f"{value!r} must be {self._range()}", param, ctx)
+        if not self.limit.ok(x):
+            self.fail(f"{value!r} must be {self.limit.describe()}", param, ctx)
         return x
-
-    def _inside(self, x: float) -> bool:
-        if self.lo is not None and (x <= self.lo if self.lo_open else x < self.lo):
-            return False
-        return not (self.hi is not None and (x >= self.hi if self.hi_open else x > self.hi))

@@ -161,3 +161,29 @@ def check_fields(config: Any, rules: Mapping[str, Rule], prefix: str = "") -> No
         raise TypeError(f"{type(config).__name__}: no validation rule for {', '.join(missing)}")
     for name in names:
         check(prefix + name, getattr(config, name), rules[name])
+
+
+@dataclass(frozen=True)
+class Limit:
+    """Allowed values of a numeric option: ``lo`` / ``hi`` bounds (``None``: unbounded).
+
+    Every numeric option must also be finite; a :class:`Limit` narrows that further.
+    """
+
+    lo: float | None = None
+    hi: float | None = None
+    lo_open: bool = False
+    hi_open: bool = False
+
+    def ok(self, x: float) -> bool:
+        if self.lo is not None and (x <= self.lo if self.lo_open else x < self.lo):
+            return False
+        return not (self.hi is not None and (x >= self.hi if self.hi_open else x > self.hi))
+
+    def describe(self) -> str:
+        if self.hi is None:
+            return f"{'>' if self.lo_open else '>='} {self.lo:g}"
+        if self.lo is None:
+            return f"{'<' if self.hi_open else '<='} {self.hi:g}"
+        return (f"in {'(' if self.lo_open else '['}{self.lo:g}, {self.hi:g}"
+                f"{')' if self.hi_open else ']'}")

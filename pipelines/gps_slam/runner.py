@@ -55,7 +55,7 @@ from pipelines.gps_slam.ins import (
     wheel_twist,
 )
 from pipelines.gps_slam.runconfig import GpsSlamRunConfig
-from pipelines.registry import RunContext, RunResult
+from pipelines.registry import RunContext, RunnerAdapter, RunResult
 
 TRACK_COLUMNS: dict[str, tuple[tuple[int, ...], type]] = {
     "t_ns": ((), np.int64), "xyz": ((3,), np.float64), "quat_xyzw": ((4,), np.float64),
@@ -448,18 +448,8 @@ def _trajectories(res: GpsSlamResult) -> dict[str, r.Trajectory]:
     return {"ekfi": ekfi, "gps": gps}
 
 
-class GpsSlamPipeline:
+class GpsSlamPipeline(RunnerAdapter):
     """:class:`GpsSlamRun` behind the run driver's ``Runner`` contract."""
-
-    def __init__(self, run: GpsSlamRun) -> None:
-        self.run = run
-        self.roles_read = run.roles_read
-
-    def feed(self, role: str, t_ns: int, record: Any) -> bool:
-        return self.run.feed(role, t_ns, record)
-
-    def close(self) -> None:
-        self.run.close()
 
     def result(self) -> RunResult:
         res = self.run.result()

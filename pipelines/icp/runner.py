@@ -59,7 +59,7 @@ from pipelines.icp.localizer import (
 )
 from pipelines.icp.map import IcpMap
 from pipelines.icp.worker import Pending, ScanWorker
-from pipelines.registry import RunContext, RunResult
+from pipelines.registry import RunContext, RunnerAdapter, RunResult
 
 DEPTH_ROLES = ("depth_points", "depth_image")
 ODOMETRY_ROLES = ("wheel_encoders", "odom")
@@ -421,19 +421,12 @@ def _check_twist(source: str, omega: np.ndarray, mu: np.ndarray | None = None) -
                         f"{MAX_SPEED_MPS:g} m/s)")
 
 
-class IcpPipeline:
+class IcpPipeline(RunnerAdapter):
     """:class:`IcpRun` behind the run driver's ``Runner`` contract (``pipelines.registry``)."""
 
     def __init__(self, run: IcpRun, map_note: dict[str, Any]) -> None:
-        self.run = run
+        super().__init__(run)
         self.map_note = map_note
-        self.roles_read = run.roles_read
-
-    def feed(self, role: str, t_ns: int, record: Any) -> bool:
-        return self.run.feed(role, t_ns, record)
-
-    def close(self) -> None:
-        self.run.close()
 
     def result(self) -> RunResult:
         res = self.run.result()

@@ -16,6 +16,7 @@ from typing import Any, TypeVar
 import numpy as np
 
 from formats.errors import ConfigError
+from pipelines.common.checks import Limit
 
 T = TypeVar("T")
 
@@ -28,32 +29,6 @@ MAX_LOG_BYTES = 16 * 2**30  # message payload of one log
 MAX_FRAME_PIXELS = 2048 * 2048  # pixels of one simulated image / depth frame
 FRAME_WORK_BYTES_PER_PIXEL = 250  # working memory of a simulated depth frame (ray casting)
 MAX_MAP_POINTS = 10_000_000  # points of a prior-map side file
-
-
-@dataclass(frozen=True)
-class Limit:
-    """Allowed values of a numeric option: ``lo`` / ``hi`` bounds (``None``: unbounded).
-
-    Every numeric option must also be finite; a :class:`Limit` narrows that further.
-    """
-
-    lo: float | None = None
-    hi: float | None = None
-    lo_open: bool = False
-    hi_open: bool = False
-
-    def ok(self, x: float) -> bool:
-        if self.lo is not None and (x <= self.lo if self.lo_open else x < self.lo):
-            return False
-        return not (self.hi is not None and (x >= self.hi if self.hi_open else x > self.hi))
-
-    def describe(self) -> str:
-        if self.hi is None:
-            return f"{'>' if self.lo_open else '>='} {self.lo:g}"
-        if self.lo is None:
-            return f"{'<' if self.hi_open else '<='} {self.hi:g}"
-        return (f"in {'(' if self.lo_open else '['}{self.lo:g}, {self.hi:g}"
-                f"{')' if self.hi_open else ']'}")
 
 
 FINITE = Limit()
