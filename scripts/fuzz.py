@@ -36,22 +36,20 @@ def main() -> int:
     rng = np.random.default_rng(args.seed)
     work_root = Path(tempfile.mkdtemp(prefix="scanloc-fuzz-"))
     try:
-        messages, map_path = c.make_bases(work_root / "bases")
+        bases = c.make_bases(work_root / "bases")
         tried: Counter[str] = Counter()
         exits: Counter[str] = Counter()
         failing: list[str] = []
         deadline = time.monotonic() + 60 * args.minutes
         n = 0
         while time.monotonic() < deadline:
-            case = c.Case(str(rng.choice(sorted(c.CONTAINERS))),
-                          str(rng.choice(c.BYTE_KINDS + c.VALUE_KINDS)),
-                          int(rng.integers(0, 2**31 - 1)), str(rng.choice(c.TOPICS)))
+            case = c.random_case(rng)
             work = work_root / f"case{n}"
             work.mkdir()
-            outcomes = c.run_case(case, work_root / "bases", work, messages, map_path)
+            outcomes = c.run_case(case, bases, work)
             shutil.rmtree(work, ignore_errors=True)
             n += 1
-            tried[f"{case.kind} / {case.container}"] += 1
+            tried[f"{case.pipeline}: {case.kind} / {case.container}"] += 1
             found = []
             for o in outcomes:
                 exits[f"{o.command.split(' (')[0]}: exit {o.exit_code}"] += 1

@@ -39,7 +39,7 @@ from typing import Any
 import numpy as np
 
 from formats import records as r
-from formats.errors import PipelineError, TopicError
+from formats.errors import DataError, PipelineError, TopicError
 from pipelines import lie
 from pipelines.common.frames import FrameTree
 from pipelines.common.rows import Columns, RowsFactory
@@ -68,6 +68,24 @@ FIX_COLUMNS: dict[str, tuple[tuple[int, ...], type]] = {
     "lla": ((3,), np.float64),
 }
 UNKNOWN_ROTATION_VAR = math.pi ** 2  # a fix says nothing about the attitude: 1σ = 180°
+MAX_RATE_RADPS = 100.0  # gyro or odometry rates beyond this are bad samples (--skip-bad skips)
+MAX_SPECIFIC_FORCE_MPS2 = 400.0  # about 40 g: beyond any IMU's range
+MAX_SPEED_MPS = 100.0
+
+
+def check_input(role: str, record: Any) -> None:
+    """A sample no sensor can give is a data error (skipped and counted with ``--skip-bad``)."""
+    if role == "imu":
+        w = np.abs(np.asarray(record.angular_velocity, dtype=np.float64))
+        f = np.abs(np.asarray(record.linear_acceleration, dtype=np.float64))
+        if not (w.max() <= MAX_RATE_RADPS and f.max() <= MAX_SPECIFIC_FORCE_MPS2):
+            raise DataError(f"IMU rate {w.max():g} rad/s / specific force {f.max():g} m/s² is "
+                            f"not plausible (limits {MAX_RATE_RADPS:g}, "
+                            f"{MAX_SPECIFIC_FORCE_MPS2:g})")
+    elif role == "odom":
+        v, w = abs(float(record.linear[0])), abs(float(record.angular[2]))
+        if not (v <= MAX_SPEED_MPS and w <= MAX_RATE_RADPS):
+            raise DataError(f"odometry speed {v:g} m/s / rate {w:g} rad/s is not plausible")
 
 
 def choose_odometry(cfg: GpsSlamRunConfig, available: Mapping[str, str]) -> str:
@@ -157,6 +175,7 @@ class GpsSlamRun:
         """Use one message; returns False if it was not usable (the caller counts it)."""
         if role not in self.roles_read:
             return False
+        check_input(role, record)
         if self._t_first is None:
             self._t_first = t_ns
             self.outages.start(t_ns)
@@ -386,8 +405,12 @@ class GpsSlamRun:
         last, self._wheels_last = self._wheels_last, (t_ns, left, right)
         if last is None or t_ns <= last[0]:
             return None
-        return wheel_twist(left - last[1], right - last[2], (t_ns - last[0]) * 1e-9,
+        v, w = wheel_twist(left - last[1], right - last[2], (t_ns - last[0]) * 1e-9,
                            self.cfg.kappa1_counts_per_m, self.cfg.kappa2_track_m)
+        if not (abs(v) <= MAX_SPEED_MPS and abs(w) <= MAX_RATE_RADPS):
+            self._wheels_last = last  # the bad counts are not taken
+            raise DataError(f"wheel encoder speed {v:g} m/s / rate {w:g} rad/s is not plausible")
+        return v, w
 
     def _gps(self, t_ns: int, record: r.NavSatFix) -> bool:
         assert self.ins is not None
@@ -408,6 +431,8 @@ class GpsSlamRun:
     def _record(self) -> None:
         assert self.ins is not None and self._next_out_ns is not None
         s = self.ins.state
+        if not (np.all(np.isfinite(s.p_enu)) and np.all(np.isfinite(s.R_enu_body))):
+            raise PipelineError(f"gps-slam: the filter diverged at {s.t_ns} ns (state not finite)")
         if s.t_ns < self._next_out_ns:
             return
         self._next_out_ns = s.t_ns + int(round(1e9 / self.cfg.output_rate_hz))

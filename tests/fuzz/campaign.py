@@ -43,9 +43,16 @@ CONTAINERS = {"mcap": ("base.mcap", {}), "ros1": ("base.bag", {}),
 BYTE_KINDS = ("truncate", "flip", "splice", "swap")
 VALUE_KINDS = ("nan", "inf", "zero", "huge", "negative", "wrong_length", "encoding",
                "stamp_zero", "stamp_negative", "stamp_back")
-TOPICS = ("/camera/depth/image_raw", "/camera/depth/camera_info", "/wheel_encoders", "/odom",
-          "/mocap/pose", "/tf_static")
-RUN_ARGS = ("--pipeline", "icp", "--filter", "iekf", "--no-plots", "--set", "scan_workers=0")
+PIPELINES = ("icp", "gps-slam")
+TOPICS = {
+    "icp": ("/camera/depth/image_raw", "/camera/depth/camera_info", "/wheel_encoders", "/odom",
+            "/mocap/pose", "/tf_static"),
+    "gps-slam": ("/gps/fix", "/imu/data", "/wheel_encoders", "/odom", "/mocap/pose", "/tf_static"),
+}
+RUN_ARGS = {
+    "icp": ("--pipeline", "icp", "--filter", "iekf", "--no-plots", "--set", "scan_workers=0"),
+    "gps-slam": ("--pipeline", "gps-slam", "--no-plots", "--origin", "50.8466,4.3528,60"),
+}
 
 
 @dataclass(frozen=True)
@@ -56,11 +63,13 @@ class Case:
     kind: str
     seed: int
     topic: str = ""
+    pipeline: str = "icp"
 
     @property
     def name(self) -> str:
         tag = f"{self.container}-{self.kind}-{self.topic.strip('/').replace('/', '_')}-{self.seed}"
-        return tag.replace("--", "-")
+        tag = tag.replace("--", "-")
+        return tag if self.pipeline == "icp" else f"{self.pipeline}-{tag}"
 
 
 # --- base logs ------------------------------------------------------------------------------
@@ -72,6 +81,23 @@ def base_messages() -> tuple[list[tuple[str, int, Any]], Any]:
 
     log = indoor.make_line(4, 1.2, depth_size="80x60", map_density_per_m2="300")
     return list(log.messages), log.side_files[".map.ply"]
+
+
+def outdoor_messages() -> list[tuple[str, int, Any]]:
+    """25 s of ``outdoor-gps`` without the camera (GPS 5 Hz, IMU 100 Hz, wheels 50 Hz)."""
+    from pipelines.simulation import outdoor
+
+    log = outdoor.make(4, 25.0, camera_rate_hz=0.1, gps_outage_start_s=15.0, gps_outage_s=3.0)
+    return [m for m in log.messages if not m[0].startswith("/camera")]
+
+
+@dataclass
+class Bases:
+    """The base logs: ``folder/PIPELINE/CONTAINER/NAME``, their messages, the ICP map."""
+
+    folder: Path
+    messages: dict[str, list[tuple[str, int, Any]]]
+    map_path: Path
 
 
 def write_log(path: Path, container: str, messages: list[tuple[str, int, Any]]) -> Path:
@@ -209,11 +235,12 @@ def cli_main() -> Any:
     return cli
 
 
-def build_case(case: Case, base: Path, work: Path, messages: list, map_path: Path) -> Path:
+def build_case(case: Case, bases: Bases, work: Path) -> Path:
     """Write the mutated log of ``case`` into ``work``; returns the log path."""
     rng = np.random.default_rng(case.seed)
     name = CONTAINERS[case.container][0]
-    src = base / case.container / name
+    src = bases.folder / case.pipeline / case.container / name
+    messages = bases.messages[case.pipeline]
     log = work / name
     if case.kind in BYTE_KINDS:
         if src.is_dir():
@@ -232,12 +259,12 @@ def build_case(case: Case, base: Path, work: Path, messages: list, map_path: Pat
             write_log(log, case.container, msgs)
         except Exception:  # noqa: BLE001 - the writer refused the value: nothing to test
             return Path()
-    shutil.copy(map_path, work / "map.ply")
+    shutil.copy(bases.map_path, work / "map.ply")
     return log
 
 
-def run_case(case: Case, base: Path, work: Path, messages: list, map_path: Path) -> list[Outcome]:
-    log = build_case(case, base, work, messages, map_path)
+def run_case(case: Case, bases: Bases, work: Path) -> list[Outcome]:
+    log = build_case(case, bases, work)
     if log == Path():
         return []
     outcomes = []
@@ -245,9 +272,11 @@ def run_case(case: Case, base: Path, work: Path, messages: list, map_path: Path)
     outcomes.append(Outcome("info", code, text))
     for tag, extra in (("run", ()), ("run --skip-bad", ("--skip-bad",))):
         out = work / tag.replace(" ", "").replace("--", "_")
-        code, text = scanloc("run", log, *RUN_ARGS, "--map", work / "map.ply", *extra, "--out", out)
+        args = (*RUN_ARGS[case.pipeline], *(("--map", work / "map.ply")
+                                             if case.pipeline == "icp" else ()))
+        code, text = scanloc("run", log, *args, *extra, "--out", out)
         outcomes.append(Outcome(tag, code, text, out))
-        if (out / "trajectory_iekf.tum").exists():
+        if any(out.glob("trajectory_*.tum")):
             code, text = scanloc("eval", out, "--gt", f"{log}:/mocap/pose", "--json",
                                  work / f"eval_{out.name}.json")
             outcomes.append(Outcome(f"eval ({tag})", code, text, names=(str(out),)))
@@ -303,7 +332,7 @@ def output_violations(out: Path) -> list[str]:
             elif name.endswith(".csv"):
                 import pandas as pd
 
-                pd.read_csv(p)
+                pd.read_csv(p, comment="#")
             elif name.endswith(".mcap"):
                 from mcap.reader import make_reader
 
@@ -330,16 +359,24 @@ def load_regressions(folder: Path) -> list[Case]:
     return [Case(**json.loads(p.read_text())["case"]) for p in sorted(folder.glob("*.json"))]
 
 
-def make_bases(folder: Path) -> tuple[list, Path]:
-    """The base logs in every container and the map (written once per session)."""
+def make_bases(folder: Path) -> Bases:
+    """The base logs of every pipeline in every container, and the map (once per session)."""
     from formats.pointcloud_io import write_ply
 
-    messages, ply = base_messages()
-    for container, (name, _) in CONTAINERS.items():
-        (folder / container).mkdir(parents=True, exist_ok=True)
-        write_log(folder / container / name, container, messages)
+    indoor_msgs, ply = base_messages()
+    messages = {"icp": indoor_msgs, "gps-slam": outdoor_messages()}
+    for pipeline, msgs in messages.items():
+        for container, (name, _) in CONTAINERS.items():
+            (folder / pipeline / container).mkdir(parents=True, exist_ok=True)
+            write_log(folder / pipeline / container / name, container, msgs)
     write_ply(folder / "map.ply", ply.points, ply.normals)
-    return messages, folder / "map.ply"
+    return Bases(folder, messages, folder / "map.ply")
+
+
+def random_case(rng: np.random.Generator) -> Case:
+    pipeline = str(rng.choice(PIPELINES))
+    return Case(str(rng.choice(sorted(CONTAINERS))), str(rng.choice(BYTE_KINDS + VALUE_KINDS)),
+                int(rng.integers(0, 2**31 - 1)), str(rng.choice(TOPICS[pipeline])), pipeline)
 
 
 Judge = Callable[[Outcome, str], list[str]]

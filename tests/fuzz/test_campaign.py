@@ -15,27 +15,27 @@ from hypothesis import strategies as st
 sys.path.insert(0, str(Path(__file__).parent))
 import campaign as c  # noqa: E402
 
-QUICK_CASES = 24  # about a second each (info, run twice, eval)
+QUICK_CASES = 30  # about a second each (info, run twice, eval)
 REGRESSIONS = Path(__file__).parent / "regressions"
 
 
 @pytest.fixture(scope="module")
-def bases(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, list, Path]:
-    folder = tmp_path_factory.mktemp("bases")
-    messages, map_path = c.make_bases(folder)
-    return folder, messages, map_path
+def bases(tmp_path_factory: pytest.TempPathFactory) -> c.Bases:
+    return c.make_bases(tmp_path_factory.mktemp("bases"))
 
 
-def _judge(case: c.Case, bases: tuple[Path, list, Path], work: Path) -> list[str]:
-    folder, messages, map_path = bases
+def _judge(case: c.Case, bases: c.Bases, work: Path) -> list[str]:
     log_name = c.CONTAINERS[case.container][0]
-    return [f"{o.command}: {v}" for o in c.run_case(case, folder, work, messages, map_path)
+    return [f"{o.command}: {v}" for o in c.run_case(case, bases, work)
             for v in c.violations(o, log_name)]
 
 
-cases = st.builds(c.Case, container=st.sampled_from(sorted(c.CONTAINERS)),
-                  kind=st.sampled_from(c.BYTE_KINDS + c.VALUE_KINDS),
-                  seed=st.integers(0, 2**31 - 1), topic=st.sampled_from(c.TOPICS))
+cases = st.one_of(*(
+    st.builds(c.Case, container=st.sampled_from(sorted(c.CONTAINERS)),
+              kind=st.sampled_from(c.BYTE_KINDS + c.VALUE_KINDS),
+              seed=st.integers(0, 2**31 - 1), topic=st.sampled_from(c.TOPICS[p]),
+              pipeline=st.just(p))
+    for p in c.PIPELINES))
 
 
 @settings(max_examples=QUICK_CASES, derandomize=True, deadline=None, database=None,
