@@ -54,7 +54,7 @@ from numpy.typing import ArrayLike
 
 from formats.atomic import atomic_write
 from formats.errors import FileFormatError, UsageError
-from formats.tum import format_stamp_ns, parse_stamp_ns
+from formats.tum import format_stamp_ns, parse_finite_fields, parse_stamp_ns
 
 COLUMNS = ("t_ns", "time_s", "latitude_deg", "longitude_deg", "height_m", "east_m", "north_m",
            "up_m", "sigma_east_m", "sigma_north_m", "sigma_up_m", "speed_mps", "heading_deg")
@@ -318,7 +318,7 @@ def read_track_csv(path: str | os.PathLike[str]) -> GeoTrack:
             raise FileFormatError(path, f"rows need {len(COLUMNS)} columns, got {len(fields)}",
                                   line=lineno)
         stamps.append(_parse_row_stamp(fields[0], fields[1], path, lineno))
-        rows.append(_parse_row_floats(fields[2:], path, lineno))
+        rows.append(parse_finite_fields(COLUMNS[2:], fields[2:], path, lineno))
         lines.append(lineno)
     if name is None:
         raise FileFormatError(path, "no '# name: \"...\"' line before the columns")
@@ -368,20 +368,6 @@ def _parse_row_stamp(t_field: str, s_field: str, path: Path, lineno: int) -> int
     if abs(s_ns - t) > TIME_S_TOLERANCE_NS:
         raise FileFormatError(path, f"time_s {s_field} disagrees with t_ns {t}", line=lineno)
     return t
-
-
-def _parse_row_floats(fields: list[str], path: Path, lineno: int) -> list[float]:
-    out: list[float] = []
-    for name, field in zip(COLUMNS[2:], fields):
-        try:
-            v = float(field)
-        except ValueError:
-            raise FileFormatError(path, f"{name} {field!r} is not a number", line=lineno) from None
-        if not math.isfinite(v):
-            raise FileFormatError(path, f"{name} is {field}, expected a finite number",
-                                  line=lineno)
-        out.append(v)
-    return out
 
 
 # --- GeoJSON ---------------------------------------------------------------------------------

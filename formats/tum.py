@@ -22,7 +22,7 @@ from __future__ import annotations
 import math
 import os
 import re
-from collections.abc import Iterable, Iterator
+from collections.abc import Iterable, Iterator, Sequence
 from pathlib import Path
 from typing import TextIO
 
@@ -119,7 +119,7 @@ def parse_tum(text: str, *, source: object = "<string>", frame_id: str = "map") 
             raise FileFormatError(source, f"TUM rows need 8 columns "
                                   f"(timestamp tx ty tz qx qy qz qw), got {len(fields)}", line=lineno)
         stamps.append(_parse_stamp_field(fields[0], source, lineno))
-        rows.append(_parse_value_fields(fields[1:], source, lineno))
+        rows.append(parse_finite_fields(COLUMNS[1:], fields[1:], source, lineno))
         lines.append(lineno)
     if not rows:
         raise FileFormatError(source, "no poses (empty TUM file)")
@@ -151,9 +151,11 @@ def _parse_stamp_field(field: str, source: object, lineno: int) -> int:
     return ns
 
 
-def _parse_value_fields(fields: list[str], source: object, lineno: int) -> list[float]:
+def parse_finite_fields(names: Sequence[str], fields: list[str], source: object,
+                        lineno: int) -> list[float]:
+    """Text fields as finite floats; a ``FileFormatError`` naming the column and the line."""
     out: list[float] = []
-    for name, field in zip(COLUMNS[1:], fields):
+    for name, field in zip(names, fields):
         try:
             v = float(field)
         except ValueError:
