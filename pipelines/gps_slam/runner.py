@@ -186,7 +186,11 @@ class GpsSlamRun:
                 return True
         if self.ins is None:
             self.hold.push(role, t_ns, record)
-            self._try_start()
+            # only a fix, an IMU orientation or a full hold can change whether the run starts
+            # (re-scanning the hold on every IMU sample made the start quadratic)
+            if role == "gps" or self.hold.full() or (
+                    role == "imu" and record.orientation_cov[0, 0] >= 0):
+                self._try_start()
             return True
         return self._dispatch(role, t_ns, record)
 
