@@ -71,6 +71,7 @@ UNKNOWN_ROTATION_VAR = math.pi ** 2  # a fix says nothing about the attitude: 1Ï
 MAX_RATE_RADPS = 100.0  # gyro or odometry rates beyond this are bad samples (--skip-bad skips)
 MAX_SPECIFIC_FORCE_MPS2 = 400.0  # about 40 g: beyond any IMU's range
 MAX_SPEED_MPS = 100.0
+MAX_START_TILT_DEG = 30.0  # a wheeled robot starts near level: more is a rotated, untransformed IMU
 
 
 def check_input(role: str, record: Any) -> None:
@@ -129,6 +130,8 @@ class GpsSlamRun:
         self.ins: ErrorStateIns | None = None
         self.counts: Counter[str] = Counter()
         self.notes: list[str] = []
+        self.degraded: list[str] = []  # why the result should not be trusted as it is
+        self._imu_assumed_aligned = False  # no TF for the IMU's frame: identity taken
         self.track = Columns(TRACK_COLUMNS, rows)
         self.fixes = Columns(FIX_COLUMNS, rows)
         self.dropped = Columns(FIX_COLUMNS, rows)
@@ -157,6 +160,7 @@ class GpsSlamRun:
                 if frame and frame != self.cfg.body_frame:
                     self.notes.append(f"no transform {self.cfg.body_frame} -> {frame}: the IMU "
                                       "is taken as aligned with the body frame")
+                self._imu_assumed_aligned = bool(frame and frame != self.cfg.body_frame)
             self._R_body_imu, self._l_imu = T[:3, :3], T[:3, 3]
         return self._R_body_imu
 
@@ -308,6 +312,13 @@ class GpsSlamRun:
             f = np.array([R_bi @ np.asarray(rec.linear_acceleration) for _, rec in imu])
             w = np.array([R_bi @ np.asarray(rec.angular_velocity) for _, rec in imu])
             roll, pitch, b_g = align_stationary(f, w)
+            g_dir = np.mean(f, axis=0)  # at rest the specific force points up the body z axis
+            tilt = math.degrees(math.acos(float(np.clip(g_dir[2] / np.linalg.norm(g_dir), -1, 1))))
+            if self._imu_assumed_aligned and tilt > MAX_START_TILT_DEG:
+                self.degraded.append(
+                    f"the IMU's gravity is {tilt:.0f}Â° off its z axis at the start and the log "
+                    f"has no transform {cfg.body_frame} -> {imu[0][1].header.frame_id}: the IMU is "
+                    "probably mounted rotated; publish its transform on /tf_static")
         R0 = (lie.so3_exp(np.array([0.0, 0.0, yaw])) @ lie.so3_exp(np.array([0.0, pitch, 0.0]))
               @ lie.so3_exp(np.array([roll, 0.0, 0.0])))
         lever = self._gps_lever(items[k0][2].header.frame_id)
@@ -483,7 +494,7 @@ class GpsSlamPipeline(RunnerAdapter):
     def result(self) -> RunResult:
         res = self.run.result()
         counts = dict(sorted(self.run.counts.items()))
-        degraded = []
+        degraded = list(self.run.degraded)
         if counts.get("fixes_rejected_gate", 0) > 0.2 * max(1, counts.get("fixes", 0)):
             degraded.append(f"the innovation gate rejected {counts['fixes_rejected_gate']} of "
                             f"{counts['fixes']} fixes")

@@ -4,6 +4,7 @@ by the real writers, checked against the simulator's exact truth."""
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 from typing import Any
 
@@ -170,3 +171,42 @@ def test_bad_options_and_a_log_without_a_valid_fix(log: Path, sim, tmp_path: Pat
                   "--out", tmp_path / "o2")
     assert res.exit_code == 3 and "no valid GPS fix to start from" in res.output
     assert not (tmp_path / "o").exists() and not (tmp_path / "o2").exists()
+
+
+def _rotated_imu(sim, keep_tf: bool) -> list[tuple[str, int, Any]]:
+    """The IMU mounted upside down and turned 90° against base_link (its data in its own frame)."""
+    from scipy.spatial.transform import Rotation
+
+    R_bi = Rotation.from_euler("zx", [90, 180], degrees=True)
+    out = []
+    for topic, t, rec in sim:
+        if topic == "/imu/data":
+            rec = r.Imu(rec.header, rec.quat_xyzw, rec.orientation_cov,
+                        R_bi.inv().apply(rec.angular_velocity), rec.angular_velocity_cov,
+                        R_bi.inv().apply(rec.linear_acceleration), rec.linear_acceleration_cov)
+        if topic == "/tf_static":
+            if not keep_tf:
+                continue
+            rec = r.TFMessage(tuple(
+                r.Transform(tf.header, tf.child_frame_id, tf.translation,
+                            R_bi.as_quat() if tf.child_frame_id == "imu_link" else tf.quat_xyzw)
+                for tf in rec.transforms))
+        out.append((topic, t, rec))
+    return out
+
+
+def test_an_imu_rotated_against_the_body_uses_its_transform_or_is_flagged(
+        sim, run: Path, tmp_path: Path) -> None:
+    m = run_ok(write(tmp_path / "rot.mcap", _rotated_imu(sim, True)), tmp_path / "tf", "--no-plots")
+    _, e = horizontal_errors(tmp_path / "tf" / "trajectory_ekfi.tum", tmp_path / "tf" / "ground_truth.tum")
+    _, e0 = horizontal_errors(run / "trajectory_ekfi.tum", run / "ground_truth.tum")
+    assert m["status"] == "complete"
+    assert abs(np.sqrt(np.mean(e ** 2)) - np.sqrt(np.mean(e0 ** 2))) < 0.05  # as if aligned
+    res = scanloc("run", write(tmp_path / "rot_notf.mcap", _rotated_imu(sim, False)),
+                  "--pipeline", "gps-slam", "--origin", ORIGIN, "--no-plots",
+                  "--out", tmp_path / "notf")
+    assert res.exit_code == 0
+    tilt = re.search(r"warning: the IMU's gravity is (\d+)° off its z axis", res.output)
+    assert tilt is not None and int(tilt.group(1)) > 170, res.output
+    m = json.loads((tmp_path / "notf" / "manifest.json").read_text())
+    assert m["status"] == "degraded" and any("mounted rotated" in d for d in m["degraded"])
