@@ -37,7 +37,7 @@ import numpy as np
 from formats.errors import FileFormatError, PipelineError
 from pipelines.common.checks import check_fields, integer, number
 from pipelines.lines.baseline import line_difference
-from pipelines.simulation.laser import cast_rays
+from pipelines.lines.raycast import cast_rays
 
 CHI2_2DOF_2SIGMA = 6.180  # P(chi2_2 <= x) = 0.9545, the probability of 2 sigma in 1-D
 
@@ -272,7 +272,7 @@ def visible_extents(truth: TrueSegments, scan: ScanDetections,
     cfg = config or ScoringConfig()
     _, _, yaw = _pose(scan.pose_xyyaw)
     origin = points_to_world(scan.beam_origin_xy, scan.pose_xyyaw)
-    rng, seg, _ = cast_rays(origin, scan.beam_angles + yaw, truth.segments)
+    rng, seg = cast_rays(origin, scan.beam_angles + yaw, truth.segments)
     hit = (seg >= 0) & (rng <= scan.max_range_m)
     n_seg = truth.segments.shape[0]
     n_beams = np.bincount(seg[hit], minlength=n_seg)

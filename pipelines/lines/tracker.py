@@ -313,6 +313,7 @@ class LineTracker:
         cfg = self.config
         self._chi2_tab = np.array([cfg.bootstrap_chi2_max(m)
                                    for m in range(cfg.bootstrap_max_samples + 1)])
+        self._grow_chi2 = cfg.grow_test_chi2_max  # a χ² quantile: once, not per scan
 
     # --- storage ------------------------------------------------------------------------------
     def _alloc(self, cap: int) -> None:
@@ -441,7 +442,7 @@ class LineTracker:
         fpar = np.array([cfg.gate_g2, qv + scan.q_v_extra, qw + scan.q_omega_extra, cfg.merge_sigma, cfg.bootstrap_max_sigma_phi_rad,
                          cfg.split_window_steps * dstep, sdir, boot_gap,
                          math.sin(cfg.endpoint_min_angle_rad), cfg.sigma_min_m,
-                         cfg.grow_test_chi2_max])
+                         self._grow_chi2])
         ipar = np.array([nb, cfg.split_misses, cfg.bootstrap_max_samples,
                          cfg.grow_test_samples if cfg.grow_test_prob is not None else 0],
                         dtype=np.int64)
@@ -530,9 +531,9 @@ class LineTracker:
     def _merge_collinear(self, scan_index: int, stamp: float) -> list[TrackEvent]:
         """Scan-level merge (``merge_max_gap_m``): live features on one line within
         ``merge_sigma`` whose extents overlap or are at most ``merge_max_gap_m`` apart, fused by
-        covariance intersection (their errors may be correlated)."""
+        covariance intersection (their errors may be correlated). Pairs are tried in order
+        (a, b), a < b among the live rows; after each merge the live set is scanned again."""
         cfg = self.config
-        m2 = cfg.merge_sigma ** 2
         out: list[TrackEvent] = []
         merged = True
         while merged:
@@ -542,38 +543,67 @@ class LineTracker:
                 break
             ends = endpoints_of(self.X[live, 0], self.X[live, 1], self.RAY[live, :, 0],
                                 self.RAY[live, :, 1])
-            for a in range(len(live)):
-                for b in range(a + 1, len(live)):
-                    i, j = live[a], live[b]
-                    d = np.array([self.X[j, 0] - self.X[i, 0],
-                                  K.wrap(self.X[j, 1] - self.X[i, 1])])
-                    S = self.P[i] + self.P[j]
-                    if not (np.linalg.det(S) > 0.0) or d @ np.linalg.solve(S, d) > m2:
-                        continue
-                    if not (np.all(np.isfinite(ends[a])) and np.all(np.isfinite(ends[b]))):
-                        continue
-                    phi = self.X[i, 1]
-                    t = np.array([-math.sin(phi), math.cos(phi)])
-                    pa = np.sort(ends[a] @ t)
-                    pb = np.sort(ends[b] @ t)
-                    if max(pb[0] - pa[1], pa[0] - pb[1]) > cfg.merge_max_gap_m:
-                        continue
-                    keep, gone = (i, j) if self.nupd[i] >= self.nupd[j] else (j, i)
-                    if not self._fuse_ci(keep, gone):
-                        continue
-                    # the fused information is not the sum of the two (they may share it)
-                    self.nupd[keep] = max(self.nupd[keep], self.nupd[gone])
-                    self.alive[gone] = 2
-                    out.append(TrackEvent(
-                        "merge", scan_index, -1, stamp,
-                        (int(self.fid[keep]), int(self.fid[gone])),
-                        f"collinear within {cfg.merge_sigma:g} σ, gap ≤ "
-                        f"{cfg.merge_max_gap_m:g} m (end of scan, covariance intersection)"))
-                    merged = True
-                    break
-                if merged:
-                    break
+            for a, b in zip(*self._merge_candidates(live, ends)):
+                i, j = live[a], live[b]
+                if not self._mergeable(i, j, ends[a], ends[b]):
+                    continue
+                keep, gone = (i, j) if self.nupd[i] >= self.nupd[j] else (j, i)
+                if not self._fuse_ci(keep, gone):
+                    continue
+                # the fused information is not the sum of the two (they may share it)
+                self.nupd[keep] = max(self.nupd[keep], self.nupd[gone])
+                self.alive[gone] = 2
+                out.append(TrackEvent(
+                    "merge", scan_index, -1, stamp,
+                    (int(self.fid[keep]), int(self.fid[gone])),
+                    f"collinear within {cfg.merge_sigma:g} σ, gap ≤ "
+                    f"{cfg.merge_max_gap_m:g} m (end of scan, covariance intersection)"))
+                merged = True
+                break
         return out
+
+    def _merge_candidates(self, live: np.ndarray,
+                          ends: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The pairs (a, b), a < b, of rows of ``live`` that :meth:`_mergeable` may accept, in
+        its order: every pair but those clearly outside its tests (all pairs at once, with
+        margins far above rounding, so the exact test alone decides)."""
+        cfg = self.config
+        a, b = np.triu_indices(len(live), k=1)
+        i, j = live[a], live[b]
+        d0 = self.X[j, 0] - self.X[i, 0]
+        d1 = self.X[j, 1] - self.X[i, 1]
+        d1 = np.where((d1 > -math.pi) & (d1 <= math.pi), d1,
+                      d1 - 2.0 * math.pi * np.ceil((d1 - math.pi) / (2.0 * math.pi)))
+        S = self.P[i] + self.P[j]
+        det = S[:, 0, 0] * S[:, 1, 1] - S[:, 0, 1] * S[:, 1, 0]
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+            q = (d0 * d0 * S[:, 1, 1] - d0 * d1 * (S[:, 0, 1] + S[:, 1, 0])
+                 + d1 * d1 * S[:, 0, 0]) / det
+            far_sigma = (det > 1e-9 * np.abs(S[:, 0, 0] * S[:, 1, 1])) & (
+                q > cfg.merge_sigma ** 2 * (1.0 + 1e-6))
+            t = np.stack([-np.sin(self.X[i, 1]), np.cos(self.X[i, 1])], axis=-1)
+            pa = np.einsum("pkc,pc->pk", ends[a], t)
+            pb = np.einsum("pkc,pc->pk", ends[b], t)
+            gap = np.maximum(pb.min(axis=1) - pa.max(axis=1), pa.min(axis=1) - pb.max(axis=1))
+            far_gap = gap > cfg.merge_max_gap_m + 1e-9
+        keep = ~(far_sigma | far_gap)
+        return a[keep], b[keep]
+
+    def _mergeable(self, i: int, j: int, ends_i: np.ndarray, ends_j: np.ndarray) -> bool:
+        """Features i and j on one line (Mahalanobis distance of (ρ, φ) within
+        ``merge_sigma``) with finite extents at most ``merge_max_gap_m`` apart."""
+        cfg = self.config
+        d = np.array([self.X[j, 0] - self.X[i, 0], K.wrap(self.X[j, 1] - self.X[i, 1])])
+        S = self.P[i] + self.P[j]
+        if not (np.linalg.det(S) > 0.0) or d @ np.linalg.solve(S, d) > cfg.merge_sigma ** 2:
+            return False
+        if not (np.all(np.isfinite(ends_i)) and np.all(np.isfinite(ends_j))):
+            return False
+        phi = self.X[i, 1]
+        t = np.array([-math.sin(phi), math.cos(phi)])
+        pa = np.sort(ends_i @ t)
+        pb = np.sort(ends_j @ t)
+        return max(pb[0] - pa[1], pa[0] - pb[1]) <= cfg.merge_max_gap_m
 
     def _fuse_ci(self, a: int, b: int) -> bool:
         """Covariance intersection of features a and b into a (P⁻¹ = ω Pa⁻¹ + (1 − ω) Pb⁻¹,
