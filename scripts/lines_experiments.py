@@ -283,6 +283,9 @@ def world_consistency(out: Path, truth: Any) -> tuple[str, dict[str, Any]]:
         J = np.zeros((len(conf), 2, 2))
         J[:, 0, 0], J[:, 0, 1], J[:, 1, 1] = sg, sg * d, 1.0
         C = J @ cov @ np.swapaxes(J, 1, 2)
+        if truth_frame is not None:  # the run's world covariance: line + dead-reckoned pose
+            C = np.stack([np.stack([conf.cov_rho_rho_world, conf.cov_rho_phi_world], -1),
+                          np.stack([conf.cov_rho_phi_world, conf.cov_phi_phi_world], -1)], -2)
         if truth_frame is None:
             tr, tp = rho_t[k], phi_t[k]
         else:  # the true walls in the odometry frame (as the run saw the start)

@@ -41,7 +41,8 @@ TRACK_COLUMNS_DOC = (
     "cov_rho_phi", "cov_phi_phi", "sigma_rho_m", "sigma_phi_rad", "start_ray_rho_m",
     "start_ray_phi_rad", "end_ray_rho_m", "end_ray_phi_rad", "start_x_m", "start_y_m",
     "end_x_m", "end_y_m", "start_x_world_m", "start_y_world_m", "end_x_world_m",
-    "end_y_world_m", "rho_world_m", "phi_world_rad", "length_m", "age_scans",
+    "end_y_world_m", "rho_world_m", "phi_world_rad", "cov_rho_rho_world", "cov_rho_phi_world",
+    "cov_phi_phi_world", "length_m", "age_scans",
     "samples_matched", "updates", "true_segment", "rho_error_m", "phi_error_rad", "nees")
 EVENT_COLUMNS_DOC = ("scan_index", "sample_index", "t_ns", "time_s", "op", "feature_ids",
                      "feature_a", "feature_b", "reason")
@@ -59,7 +60,7 @@ def track_chunk(res: Any, a: int, b: int) -> dict[str, np.ndarray]:
     """Rows ``a:b`` of ``tracks.parquet`` (columns :data:`TRACK_COLUMNS_DOC`)."""
     tr = res.tracks
     sl = slice(a, b)
-    cov = np.asarray(tr.cov[sl])
+    cov, cw = np.asarray(tr.cov[sl]), np.asarray(tr.cov_world[sl])
     rr, rp = np.asarray(tr.ray_rho[sl]), np.asarray(tr.ray_phi[sl])
     e, ew = np.asarray(tr.ends[sl]), np.asarray(tr.ends_world[sl])
     seg = np.asarray(tr.segment[sl])
@@ -81,6 +82,8 @@ def track_chunk(res: Any, a: int, b: int) -> dict[str, np.ndarray]:
         "end_y_m": e[:, 1, 1], "start_x_world_m": ew[:, 0, 0], "start_y_world_m": ew[:, 0, 1],
         "end_x_world_m": ew[:, 1, 0], "end_y_world_m": ew[:, 1, 1],
         "rho_world_m": np.asarray(tr.rho_world[sl]), "phi_world_rad": np.asarray(tr.phi_world[sl]),
+        "cov_rho_rho_world": cw[:, 0, 0], "cov_rho_phi_world": cw[:, 0, 1],
+        "cov_phi_phi_world": cw[:, 1, 1],
         "length_m": np.asarray(tr.length[sl]), "age_scans": np.asarray(tr.age[sl]),
         "samples_matched": np.asarray(tr.n_matched[sl]), "updates": np.asarray(tr.n_updates[sl]),
         "true_segment": true_seg.astype(str) if true_seg.size else np.zeros(0, dtype=str),
@@ -111,7 +114,7 @@ def event_chunk(res: Any, a: int, b: int) -> dict[str, np.ndarray]:
 def scan_chunk(res: Any, a: int, b: int) -> dict[str, np.ndarray]:
     s = res.scans
     sl = slice(a, b)
-    odom, gt = np.asarray(s.odom[sl]), np.asarray(s.gt[sl])
+    odom, gt, oc = np.asarray(s.odom[sl]), np.asarray(s.gt[sl]), np.asarray(s.odom_cov[sl])
     nis_n = np.asarray(s.nis_n[sl])
     with np.errstate(invalid="ignore", divide="ignore"):
         mean_nis = np.where(nis_n > 0, np.asarray(s.nis_sum[sl]) / np.maximum(nis_n, 1), np.nan)
@@ -120,7 +123,9 @@ def scan_chunk(res: Any, a: int, b: int) -> dict[str, np.ndarray]:
         "t_ns": np.asarray(s.t_ns[sl]), "time_s": (np.asarray(s.t_ns[sl]) - _t0(res)) * 1e-9,
         "samples": np.asarray(s.n_samples[sl]), "v_mps": np.asarray(s.v[sl]),
         "omega_radps": np.asarray(s.w[sl]), "odom_x_m": odom[:, 0], "odom_y_m": odom[:, 1],
-        "odom_yaw_rad": odom[:, 2], "true_x_m": gt[:, 0], "true_y_m": gt[:, 1],
+        "odom_yaw_rad": odom[:, 2], "odom_cov_xx": oc[:, 0, 0], "odom_cov_xy": oc[:, 0, 1],
+        "odom_cov_xyaw": oc[:, 0, 2], "odom_cov_yy": oc[:, 1, 1], "odom_cov_yyaw": oc[:, 1, 2],
+        "odom_cov_yawyaw": oc[:, 2, 2], "true_x_m": gt[:, 0], "true_y_m": gt[:, 1],
         "true_yaw_rad": gt[:, 2], "features_live": np.asarray(s.n_live[sl]),
         "features_confirmed": np.asarray(s.n_confirmed[sl]),
         "samples_invalid": np.asarray(s.samples_invalid[sl]),
@@ -145,21 +150,15 @@ def line_map(res: Any) -> tuple[np.ndarray, list[dict[str, Any]]]:
     first = conf[first]
     scans, t_ns = np.asarray(tr.scan), np.asarray(tr.t_ns)
     ends = np.asarray(tr.ends_world)[last]
-    cov = np.asarray(tr.cov)[last]
+    cov_w = np.asarray(tr.cov_world)[last]
     rho_w, phi_w = np.asarray(tr.rho_world)[last], np.asarray(tr.phi_world)[last]
-    odom = {int(k): i for i, k in enumerate(np.asarray(res.scans.scan).tolist())}
-    odom_poses = np.asarray(res.scans.odom)
     segs = np.asarray(tr.segment)
     names = list(res.truth.names) if res.truth is not None else []
     props = []
     t0 = _t0(res)
     for k in range(uniq.size):
         j = int(last[k])
-        # σ of the world line: J cov Jᵀ with J = [[1, (-sin φ_w, cos φ_w)·(x, y)], [0, 1]]
-        pose = odom_poses[odom[int(scans[j])]]
-        d = -math.sin(phi_w[k]) * pose[0] + math.cos(phi_w[k]) * pose[1]
-        J = np.array([[1.0, d], [0.0, 1.0]])
-        cw = J @ cov[k] @ J.T
+        cw = cov_w[k]  # the line's and the dead-reckoned pose's (runner: line_to_world)
         on = segs[conf][ids == uniq[k]]
         on = on[on >= 0]
         true_name = names[int(np.bincount(on).argmax())] if on.size and names else ""

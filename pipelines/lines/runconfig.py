@@ -47,6 +47,15 @@ class LinesRunConfig:
             wheel encoders publishes it, and the ``laser-building`` simulator: that interval
             gets it exactly; read as ``instant`` it lags by half a message period, e.g. 0.01 rad
             of heading at 1 rad/s and 50 Hz).
+        odom_noise_v, odom_noise_omega: the odometry's white noise densities N_V (m/s/√Hz) and
+            N_θ̇ (rad/s/√Hz), and
+        odom_scale_sigma, odom_yaw_scale_sigma, odom_drift_sigma_radpm: σ of its systematic
+            errors (random constants per run): distance scale (fraction; wheel radius), turn
+            scale (fraction; wheel base) and curvature drift (rad per metre driven; unequal
+            wheel radii). Only the odometry-frame line map uses them: its covariance includes
+            the dead-reckoned pose's (``pipelines/lines/deadreckoning.py``). The defaults are a
+            calibrated differential drive's (2 %, 2 %, 0.002 rad/m; 1e-3 white); set them from
+            your robot's calibration residuals.
         kappa1_counts_per_m: encoder counts per metre of wheel travel (κ1).
         kappa2_track_m: distance between the wheels (κ2), m.
         head: the head angle θ_h per sample: ``auto`` (``joint`` when the log has a head
@@ -83,6 +92,11 @@ class LinesRunConfig:
     tracker: LinesConfig = field(default_factory=LinesConfig)
     odometry: str = "auto"
     odom_twist: str = "instant"
+    odom_noise_v: float = 1e-3
+    odom_noise_omega: float = 1e-3
+    odom_scale_sigma: float = 0.02
+    odom_yaw_scale_sigma: float = 0.02
+    odom_drift_sigma_radpm: float = 0.002
     kappa1_counts_per_m: float = 3260.0
     kappa2_track_m: float = 0.60
     head: str = "auto"
@@ -106,6 +120,11 @@ class LinesRunConfig:
             "tracker": Rule("config", cls=LinesConfig),
             "odometry": choice(*ODOMETRY_SOURCES),
             "odom_twist": choice(*ODOM_TWIST_MODES),
+            "odom_noise_v": number(ge=0),
+            "odom_noise_omega": number(ge=0),
+            "odom_scale_sigma": number(ge=0, le=1),
+            "odom_yaw_scale_sigma": number(ge=0, le=1),
+            "odom_drift_sigma_radpm": number(ge=0, le=10),
             "kappa1_counts_per_m": number(gt=0),
             "kappa2_track_m": number(gt=0),
             "head": choice(*HEAD_MODES),

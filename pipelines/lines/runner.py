@@ -50,6 +50,7 @@ from formats.errors import DataError, PipelineError, TopicError
 from pipelines.common.frames import STATIC_UNTIL_NS, FrameTree
 from pipelines.common.rows import Columns, RowsFactory
 from pipelines.common.wheels import MAX_RATE_RADPS, MAX_SPEED_MPS, WheelEncoders
+from pipelines.lines.deadreckoning import DeadReckoningCovariance
 from pipelines.lines.motion import (
     AngleHistory,
     PlanarPoses,
@@ -79,7 +80,8 @@ TRACK_COLUMNS: dict[str, tuple[tuple[int, ...], type]] = {
     "state": ((), np.int8), "rho": ((), np.float64), "phi": ((), np.float64),
     "cov": ((2, 2), np.float64), "ray_rho": ((2,), np.float64), "ray_phi": ((2,), np.float64),
     "ends": ((2, 2), np.float64), "ends_world": ((2, 2), np.float64),
-    "rho_world": ((), np.float64), "phi_world": ((), np.float64), "length": ((), np.float64),
+    "rho_world": ((), np.float64), "phi_world": ((), np.float64),
+    "cov_world": ((2, 2), np.float64), "length": ((), np.float64),
     "age": ((), np.int64), "n_matched": ((), np.int64), "n_updates": ((), np.int64),
     "segment": ((), np.int64), "rho_error": ((), np.float64), "phi_error": ((), np.float64),
     "nees": ((), np.float64),
@@ -87,7 +89,8 @@ TRACK_COLUMNS: dict[str, tuple[tuple[int, ...], type]] = {
 SCAN_COLUMNS: dict[str, tuple[tuple[int, ...], type]] = {
     "scan": ((), np.int64), "t0_ns": ((), np.int64), "t_ns": ((), np.int64),
     "n_samples": ((), np.int64), "v": ((), np.float64), "w": ((), np.float64),
-    "odom": ((3,), np.float64), "gt": ((3,), np.float64), "n_live": ((), np.int64),
+    "odom": ((3,), np.float64), "odom_cov": ((3, 3), np.float64), "gt": ((3,), np.float64),
+    "n_live": ((), np.int64),
     "n_confirmed": ((), np.int64), "samples_invalid": ((), np.int64),
     "samples_matched": ((), np.int64), "nis_sum": ((), np.float64), "nis_n": ((), np.int64),
     "step_s": ((), np.float64), "motion_covered": ((), np.bool_),
@@ -215,6 +218,7 @@ class _Done:
     t_ns: int
     report: ScanReport
     odom: np.ndarray
+    odom_cov: np.ndarray  # (3, 3) of the dead-reckoned pose (x, y, yaw)
     v: float
     w: float
     step_s: float
@@ -272,6 +276,9 @@ class LinesRun:
         self._n_scans_in = 0
         self._t_last_ns: int | None = None  # the tracker's time: the last scan's last sample
         self._odom_pose: np.ndarray | None = None
+        self._dead_reckoning = DeadReckoningCovariance(
+            cfg.odom_noise_v, cfg.odom_noise_omega, cfg.odom_scale_sigma,
+            cfg.odom_yaw_scale_sigma, cfg.odom_drift_sigma_radpm)
         self._odom_t_ns: int | None = None
         self._odom_initial: tuple[int, np.ndarray] | None = None
         self.world_frame = "odom"
@@ -573,12 +580,17 @@ class LinesRun:
         step_s = time.perf_counter() - t_start
         self.tracker_s += step_s
         # the odometry pose at the scan's last sample, dead-reckoned with the same V_R, θ̇_R
+        # and its covariance (the odometry-frame line map's share of the pose's uncertainty)
         if self._odom_pose is None:
             t_init, pose0 = self._odom_initial if self._odom_initial is not None else (p.t_ns, np.zeros(3))
             v0, w0, _ = self.twist.mean(min(t_init, p.t_ns), end)
-            self._odom_pose = compose_planar(pose0, v0, w0, max(0.0, (end - t_init) * 1e-9))
+            dt_s = max(0.0, (end - t_init) * 1e-9)
+            self._dead_reckoning.step(pose0, v0, w0, dt_s)
+            self._odom_pose = compose_planar(pose0, v0, w0, dt_s)
         else:
-            self._odom_pose = compose_planar(self._odom_pose, v, w, max(0.0, (end - prev) * 1e-9))
+            dt_s = max(0.0, (end - prev) * 1e-9)
+            self._dead_reckoning.step(self._odom_pose, v, w, dt_s)
+            self._odom_pose = compose_planar(self._odom_pose, v, w, dt_s)
         self._t_last_ns = max(end, prev or end)
         self.twist.prune(self._t_last_ns - round(2e9))
         self.head.prune(self._t_last_ns - round(2e9))
@@ -592,7 +604,8 @@ class LinesRun:
             plot = PlotScan(p.index, end, angle, origin, theta_p, ranges, rec.r_hat, rec.S,
                             rec.feature_id, rec.valid, report.feature_id, report.state,
                             report.endpoints, self.cfg.tracker.gate_sigma)
-        self._done.append(_Done(p.index, p.t_ns, end, report, self._odom_pose.copy(), v, w, step_s,
+        self._done.append(_Done(p.index, p.t_ns, end, report, self._odom_pose.copy(),
+                                self._dead_reckoning.pose_cov, v, w, step_s,
                                 covered and head_ok,
                                 np.array([laser_xy[0], laser_xy[1], float(theta_h[0])]),
                                 angle, origin, rmax if math.isfinite(rmax) and rmax < MAX_RANGE_M
@@ -644,8 +657,8 @@ class LinesRun:
         rep = d.report
         m = rep.feature_id.shape[0]
         ends_w = points_to_world(rep.endpoints, d.odom) if m else np.zeros((0, 2, 2))
-        rho_w, phi_w, _ = line_to_world(rep.rho, rep.phi, None, d.odom) if m else (
-            np.zeros(0), np.zeros(0), None)
+        rho_w, phi_w, cov_w = line_to_world(rep.rho, rep.phi, rep.cov, d.odom, d.odom_cov) \
+            if m else (np.zeros(0), np.zeros(0), np.zeros((0, 2, 2)))
         seg = np.full(m, -1, dtype=np.int64)
         drho = np.full(m, np.nan)
         dphi = np.full(m, np.nan)
@@ -674,6 +687,7 @@ class LinesRun:
                 "state": state[i], "rho": rep.rho[i], "phi": rep.phi[i], "cov": rep.cov[i],
                 "ray_rho": rep.ray_rho[i], "ray_phi": rep.ray_phi[i], "ends": rep.endpoints[i],
                 "ends_world": ends_w[i], "rho_world": rho_w[i], "phi_world": phi_w[i],
+                "cov_world": cov_w[i],
                 "length": rep.length_m[i], "age": rep.age_scans[i], "n_matched": rep.n_matched[i],
                 "n_updates": rep.n_updates[i], "segment": seg[i], "rho_error": drho[i],
                 "phi_error": dphi[i], "nees": nees[i]})
@@ -690,7 +704,7 @@ class LinesRun:
         live = state != STATE_CODE["deleted"]
         self.scans.append_row({
             "scan": d.index, "t0_ns": d.t0_ns, "t_ns": d.t_ns, "n_samples": d.n, "v": d.v,
-            "w": d.w, "odom": d.odom, "gt": gt if gt is not None else np.full(3, np.nan),
+            "w": d.w, "odom": d.odom, "odom_cov": d.odom_cov, "gt": gt if gt is not None else np.full(3, np.nan),
             "n_live": int(live.sum()), "n_confirmed": int((state == STATE_CODE["confirmed"]).sum()),
             "samples_invalid": rep.counts.get("samples_invalid", 0),
             "samples_matched": rep.counts.get("samples_matched", 0),

@@ -117,22 +117,37 @@ def _normalised(rho: np.ndarray, phi: np.ndarray, drho_dphi: np.ndarray, cov: np
 
 
 def line_to_world(rho: np.ndarray, phi: np.ndarray, cov: np.ndarray | None,
-                  pose_xyyaw: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
-    """A ``base_link`` line in the world, ``base_link`` at ``pose_xyyaw`` (taken as exact).
+                  pose_xyyaw: np.ndarray, pose_cov: np.ndarray | None = None
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """A ``base_link`` line in the world, ``base_link`` at ``pose_xyyaw``.
 
     ``phi_w = phi + yaw``, ``rho_w = rho + (cos phi_w, sin phi_w) . (x, y)`` (then normalised
     to ``rho_w >= 0``); ``cov_w = J cov J^T``, ``J = d(rho_w, phi_w) / d(rho, phi)`` =
-    ``[[1, (-sin phi_w, cos phi_w) . (x, y)], [0, 1]]``.
+    ``[[1, d], [0, 1]]`` with ``d = (-sin phi_w, cos phi_w) . (x, y)``; with ``pose_cov`` (the
+    pose's (x, y, yaw) covariance, e.g. a dead-reckoned one) also ``+ J_p pose_cov J_p^T``,
+    ``J_p = d(rho_w, phi_w) / d(x, y, yaw) = [[cos phi_w, sin phi_w, d], [0, 0, 1]]`` (the line
+    measured from the vehicle and the vehicle's pose are independent); without it the pose is
+    taken as exact.
 
     Args:
         rho, phi: ``(M,)`` (or scalars) in ``base_link``.
         cov: ``(M, 2, 2)`` or ``None``.
         pose_xyyaw: ``(x, y, yaw)`` of ``base_link`` in the world.
+        pose_cov: ``(3, 3)`` or ``None``.
     """
     x, y, yaw = _pose(pose_xyyaw)
     phi_w = np.asarray(phi, dtype=float) + yaw
     c, s = np.cos(phi_w), np.sin(phi_w)
-    return _normalised(np.asarray(rho, dtype=float) + c * x + s * y, phi_w, -s * x + c * y, cov)
+    rho_w = np.asarray(rho, dtype=float) + c * x + s * y
+    d = -s * x + c * y
+    rho_n, phi_n, cov_w = _normalised(rho_w, phi_w, d, cov)
+    if pose_cov is not None and cov_w is not None:
+        sg = np.where(rho_w < 0.0, -1.0, 1.0)
+        Jp = np.zeros(rho_w.shape + (2, 3))
+        Jp[..., 0, 0], Jp[..., 0, 1], Jp[..., 0, 2] = sg * c, sg * s, sg * d
+        Jp[..., 1, 2] = 1.0
+        cov_w = cov_w + Jp @ np.asarray(pose_cov, dtype=float) @ np.swapaxes(Jp, -1, -2)
+    return rho_n, phi_n, cov_w
 
 
 def line_to_base(rho_w: np.ndarray, phi_w: np.ndarray, cov_w: np.ndarray | None,
