@@ -2,8 +2,9 @@
 
 Containers: ROS 1 ``.bag`` and ROS 2 bag folders (sqlite3 or MCAP storage) via
 ``rosbags.highlevel.AnyReader``; plain ``.mcap`` files via ``mcap.reader`` with
-the ``mcap_ros1`` / ``mcap_ros2`` decoder factories. The format is detected by
-content (magic bytes, ``metadata.yaml``), not by suffix.
+the ``mcap_ros1`` / ``mcap_ros2`` decoder factories (the hot ROS 2 types from their raw
+bytes, :mod:`formats.cdr_fast`). The format is detected by content (magic bytes,
+``metadata.yaml``), not by suffix.
 
 Errors: a damaged container raises :class:`LogFormatError` ("unreadable ... region"
 where reading cannot go on; with the topic and index when one message's bytes cannot
@@ -51,6 +52,7 @@ from rosbags.highlevel import AnyReader, AnyReaderError
 from rosbags.rosbag1 import ReaderError as Bag1ReaderError
 from rosbags.rosbag2 import ReaderError as Bag2ReaderError
 
+from formats import cdr_fast
 from formats.decode import DECODERS, DecodeError, decode, normalize_msgtype
 from formats.errors import LogFormatError, UsageError
 from formats.records import TFMessage
@@ -142,9 +144,10 @@ MCAP_SCHEMA_ERRORS: tuple[type[BaseException], ...] = (
 )
 # calling an MCAP channel's decoder on one message's bytes
 MCAP_PAYLOAD_ERRORS: tuple[type[BaseException], ...] = (
-    struct.error,        # mcap_ros2 _cdr._unpack: a payload cut short / a flipped length
-    UnicodeDecodeError,  # mcap_ros2 _cdr.string_raw: a flipped string
-    ValueError,          # mcap_ros2 CdrReader: an unknown CDR encapsulation kind
+    struct.error,        # mcap_ros2 _cdr._unpack, cdr_fast: a payload cut short / a flipped length
+    UnicodeDecodeError,  # mcap_ros2 _cdr.string_raw, cdr_fast: a flipped string
+    ValueError,          # mcap_ros2 CdrReader: an unknown CDR encapsulation kind; cdr_fast: a
+                         # length past the payload's end
     *_classes("mcap_ros1._vendor.genpy.message.DeserializationError"),  # mcap_ros1: any
 )
 # ``AnyReader.deserialize`` on one message's bytes
@@ -311,6 +314,13 @@ class _McapBackend:
             return fn
         if channel.id not in self._no_decoder:
             try:
+                # standard LaserScan, Imu, Odometry, PoseStamped, JointState: read from the raw
+                # CDR bytes (formats.cdr_fast), by mcap_ros2's decoder only in other
+                # encapsulations; a schema it cannot parse raises what mcap_ros2 would
+                fn = cdr_fast.decoder_for(channel.message_encoding, schema, self._factories[0])
+                if fn is not None:
+                    self._decoders[channel.id] = fn
+                    return fn
                 for factory in self._factories:
                     fn = factory.decoder_for(channel.message_encoding, schema)
                     if fn is not None:

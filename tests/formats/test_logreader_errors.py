@@ -148,6 +148,11 @@ def test_mcap_payload_error_names_topic_and_index(tmp_path, monkeypatch):
         return cut
 
     monkeypatch.setattr(DecoderFactory, "decoder_for", decoder_for)
+    # PoseStamped would take the raw-bytes path (formats.cdr_fast, whose own payload errors are
+    # tested beside it); this test is about mcap_ros2's
+    import formats.cdr_fast
+
+    monkeypatch.setattr(formats.cdr_fast, "decoder_for", lambda *a: None)
     with pytest.raises(LogFormatError, match=re.escape(
             f"{p}: topic /mocap/pose message #2: error: unpack_from requires")):  # struct.error
         _read(p)
