@@ -47,6 +47,9 @@ LINES_RULES: dict[str, Rule] = {
     "omega_noise_density_radps_sqrthz": number(ge=0),
     "grow_test_samples": integer(ge=2, note="the test needs two samples past the end point"),
     "grow_test_prob": optional(number(gt=0, lt=1, note="a χ² probability; none disables")),
+    "grow_test_turn_sigma": number(ge=0, note="0: a gate failure is never a turn's evidence"),
+    "end_test_samples": integer(ge=0, note="0 disables the end test"),
+    "end_test_prob": optional(number(gt=0, lt=1, note="a χ² probability; none disables")),
     "split_misses": integer(ge=1),
     "split_window_steps": integer(ge=0),
     "merge_sigma": number(gt=0),
@@ -143,6 +146,19 @@ class LinesConfig:
             past the end point that passes the gate is applied at once, as in the paper).
             0.999: the test runs once per held sample along a growing wall, so a false stop
             (a split the scan-level merge joins again) is rare along a few hundred samples.
+        grow_test_turn_sigma: not in the paper. When a held growth stops because a sample
+            fails the gate by less than this many σ (√NIS; a turn, where a jump to another
+            surface fails by far more), that sample joins the growth test as evidence (it is not
+            applied): the next face's first samples past a convex corner are often too few to
+            show the turn alone. 0: the held samples alone decide.
+        end_test_samples: not in the paper. After each scan, a feature whose first or last q
+            ≤ this many matched samples turn its line (the growth test's statistic about the
+            point of the sample before them) gets that sample's ray, and where two features'
+            runs meet, the samples the other one explains better by their likelihood ratio go
+            to it (:mod:`pipelines.lines.endtest`): the next face's samples past a convex
+            corner inside a feature's extent. 0: no test.
+        end_test_prob: the end test's χ²(1) probability, Bonferroni-corrected over its
+            ``end_test_samples`` trials; ``None``: no test.
         split_misses: consecutive valid samples inside a feature that must fail to match it
             before it splits (§4: "a match fails"; 1 is the paper literally, which splits a
             feature at every 3σ outlier). 3.
@@ -200,6 +216,9 @@ class LinesConfig:
     omega_noise_density_radps_sqrthz: float = 0.01
     grow_test_samples: int = 5
     grow_test_prob: float | None = 0.999
+    grow_test_turn_sigma: float = 6.0
+    end_test_samples: int = 6
+    end_test_prob: float | None = 0.999
     split_misses: int = 3
     split_window_steps: int = 5
     merge_sigma: float = 3.0
@@ -247,6 +266,16 @@ class LinesConfig:
         from scipy.stats import chi2
 
         return float(chi2.ppf(self.grow_test_prob, 1))
+
+    @property
+    def end_test_chi2_max(self) -> float:
+        """The end test's χ²(1) bound: ``grow_test_prob`` Bonferroni-corrected over its
+        ``end_test_samples`` trials (inf without the test)."""
+        if self.end_test_prob is None or self.end_test_samples < 2:
+            return math.inf
+        from scipy.stats import chi2
+
+        return float(chi2.ppf(1.0 - (1.0 - self.end_test_prob) / self.end_test_samples, 1))
 
     def bootstrap_chi2_max(self, m: int | None = None) -> float:
         """The χ²(m − 2) bound on the residuals of a bootstrap window of m samples (default n;

@@ -327,7 +327,7 @@ def kink_statistic(rho, phi, P, ex, ey, gox, goy, gal, gr, gR, n):
 
 @njit(cache=True)
 def _grow_commit(X, P, RAY, RP, LM, st, nupd, fid, ev, nev, nis_out, nnis, j, gox, goy, gal,
-                 gr, gcf, gk, gnis, ng, ncommit, smin, ray_min_sin, rj, tmp):
+                 gr, gR, gcf, gk, gnis, ng, ncommit, smin, ray_min_sin, rj, tmp):
     """Apply the first ``ncommit`` buffered growth samples to feature j in order (eq. 28–30,
     σ_r at each one's predicted range), each moving the end ray to its beam (unless nearly
     parallel to the line); returns how many stay buffered."""
@@ -355,6 +355,7 @@ def _grow_commit(X, P, RAY, RP, LM, st, nupd, fid, ev, nev, nis_out, nnis, j, go
         goy[i] = goy[q]
         gal[i] = gal[q]
         gr[i] = gr[q]
+        gR[i] = gR[q]
         gk[i] = gk[q]
         gnis[i] = gnis[q]
         for c in range(3):
@@ -391,6 +392,47 @@ def _grow_reject(gox, goy, gal, gr, gcf, gk, ng, rec_fid, counts, bpx, bpy, box,
             bcf[nbuf, c] = gcf[i, c]
         nbuf += 1
     return nbuf
+
+
+@njit(cache=True)
+def _grow_keep(X, P, RAY, j, gox, goy, gal, gr, gR, n_test, ng, tmp, beam):
+    """Of ``ng`` held growth samples that failed the growth test (``n_test`` ≥ ``ng`` with the
+    turn evidence), how many before the turn are still feature j's: the change point c
+    (0 ≤ c < ng) whose turn statistic (:func:`kink_statistic`) for the samples c … n_test − 1
+    about the line's point on the beam of sample c − 1 (c = 0: the end point) is largest. (A
+    rejection of them all gave the next face's bootstrap the last samples of this one.)"""
+    best_t = -1.0
+    best_c = 0
+    for c in range(ng):
+        if c == 0:
+            ok = intersect(X[j, 0], X[j, 1], RAY[j, 1, 0], RAY[j, 1, 1], tmp)
+        else:
+            beam_line(gox[c - 1], goy[c - 1], gal[c - 1], beam)
+            ok = intersect(X[j, 0], X[j, 1], beam[0], beam[1], tmp)
+        if not ok:
+            continue
+        t = kink_statistic(X[j, 0], X[j, 1], P[j], tmp[0], tmp[1], gox[c:], goy[c:], gal[c:],
+                           gr[c:], gR[c:], n_test - c)
+        if t > best_t:
+            best_t = t
+            best_c = c
+    return best_c
+
+
+@njit(cache=True)
+def _grow_refuse(X, P, RAY, RP, LM, st, nupd, fid, ev, nev, nis_out, nnis, alive, j, jfid,
+                 gox, goy, gal, gr, gR, gcf, gk, gnis, ng, n_test, smin, ray_min_sin, rj, tmp,
+                 beam, rec_fid, counts, bpx, bpy, box, boy, bal, bcf, nbuf, nmax):
+    """The held growth failed its test: the samples before the turn (:func:`_grow_keep`) are
+    applied, the rest go to the bootstrap window; returns the window's new size."""
+    if alive[j] == 1 and fid[j] == jfid and ng > 1:
+        keep = _grow_keep(X, P, RAY, j, gox, goy, gal, gr, gR, n_test, ng, tmp, beam)
+        if keep > 0:
+            ng = _grow_commit(X, P, RAY, RP, LM, st, nupd, fid, ev, nev, nis_out, nnis, j, gox,
+                              goy, gal, gr, gR, gcf, gk, gnis, ng, keep, smin, ray_min_sin, rj,
+                              tmp)
+    return _grow_reject(gox, goy, gal, gr, gcf, gk, ng, rec_fid, counts, bpx, bpy, box, boy,
+                        bal, bcf, nbuf, nmax)
 
 
 @njit(cache=True)
@@ -467,11 +509,12 @@ def run_scan(dt, theta_p, theta_h, ranges, sig_coef, valid, v, w, geom, fpar, ip
         valid: ``(N,)`` bool, the sample is usable.
         v, w: ``(N,)`` V_R (m/s) and θ̇_R (rad/s) over each sample's ``dt`` interval.
         geom: ``(4,)`` l, e, r₀, φ₀ (``base_link``).
-        fpar: ``(11,)`` g², N_V², N_θ̇², merge m, bootstrap σ_φ bound, split window (rad),
+        fpar: ``(12,)`` g², N_V², N_θ̇², merge m, bootstrap σ_φ bound, split window (rad),
             sweep sign s (+1: α increases through the scan), the largest beam-angle gap
             (rad) an invalid run may open inside a bootstrap window, the smallest
             |sin(beam, line)| of a bounding ray set by a measurement, σ_min (m), the growth
-            test's χ²(1) bound.
+            test's χ²(1) bound, and the NIS bound under which a gate failure that stops a
+            held growth joins its test as evidence of a turn.
         ipar: ``(4,)`` n (fewest bootstrap samples), split misses, most bootstrap samples,
             m of the growth test (0: no test, a feature grows at once as in the paper).
         chi2_tab: ``(most + 1,)`` the bootstrap χ²(m − 2) bound for a window of m samples.
@@ -503,6 +546,7 @@ def run_scan(dt, theta_p, theta_h, ranges, sig_coef, valid, v, w, geom, fpar, ip
     ray_min_sin = fpar[8]
     smin = fpar[9]
     grow_t2 = fpar[10]
+    turn2 = fpar[11]
     nb = ipar[0]
     split_misses = ipar[1]
     nmax = ipar[2]
@@ -514,6 +558,7 @@ def run_scan(dt, theta_p, theta_h, ranges, sig_coef, valid, v, w, geom, fpar, ip
     beam = np.zeros(2)
     rj = np.zeros(3)
     hx = np.zeros(2)
+    beam2 = np.zeros(2)
     # bootstrap buffer (current base_link frame)
     bpx = np.zeros(nmax)
     bpy = np.zeros(nmax)
@@ -718,6 +763,7 @@ def run_scan(dt, theta_p, theta_h, ranges, sig_coef, valid, v, w, geom, fpar, ip
             ncand += 1
 
         # ---- 5. per-feature consequences of a failed gate
+        turn_R = -1.0  # > 0: this sample stops the held growth near its line (a turn, not a jump)
         for c in range(ncand):
             if cand_nis[c] <= g2:
                 continue
@@ -725,6 +771,8 @@ def run_scan(dt, theta_p, theta_h, ranges, sig_coef, valid, v, w, geom, fpar, ip
             counts[C_GATE_REJ_PAIRS] += 1
             if vis_now[j] == 0:
                 st[j, S_GROW] = 0  # growth stops at the first failure
+                if j == gj and ng > 0 and cand_nis[c] <= turn2:
+                    turn_R = cand_R[c]
                 continue
             if st[j, S_AT_START] == 1:
                 # erode at the start point: the start moves to this beam (unless the beam is
@@ -778,16 +826,29 @@ def run_scan(dt, theta_p, theta_h, ranges, sig_coef, valid, v, w, geom, fpar, ip
                     st[b, S_LAST_EV] = st[j, S_LAST_EV]
 
         # ---- 5b. growth ended (the feature failed its gate, became visible, went): decide on
-        # the buffered samples with the ones there are
+        # the buffered samples with the ones there are, and with the sample that stopped it
+        # when it failed near the line: past a convex corner the next face's first samples
+        # pass the gate and the one after fails it by a little, and the turn they show
+        # together is the evidence the held ones alone are too few to give (it is not applied)
         if gj >= 0 and (alive[gj] != 1 or fid[gj] != gfid or st[gj, S_GROW] == 0):
+            n_test = ng
+            if turn_R > 0.0:
+                gox[ng] = ox
+                goy[ng] = oy
+                gal[ng] = alpha
+                gr[ng] = ranges[k]
+                gR[ng] = turn_R
+                n_test = ng + 1
             if alive[gj] == 1 and fid[gj] == gfid and \
-                    _grow_test(X, P, RAY, gj, gox, goy, gal, gr, gR, ng, tmp) <= grow_t2:
+                    _grow_test(X, P, RAY, gj, gox, goy, gal, gr, gR, n_test, tmp) <= grow_t2:
                 _grow_commit(X, P, RAY, RP, LM, st, nupd, fid, ev, nev, nis_out, nnis, gj,
-                             gox, goy, gal, gr, gcf, gk, gnis, ng, ng, smin, ray_min_sin, rj,
+                             gox, goy, gal, gr, gR, gcf, gk, gnis, ng, ng, smin, ray_min_sin, rj,
                              tmp)
             else:
-                nbuf = _grow_reject(gox, goy, gal, gr, gcf, gk, ng, rec_fid, counts, bpx, bpy,
-                                    box, boy, bal, bcf, nbuf, nmax)
+                nbuf = _grow_refuse(X, P, RAY, RP, LM, st, nupd, fid, ev, nev, nis_out, nnis,
+                                    alive, gj, gfid, gox, goy, gal, gr, gR, gcf, gk, gnis, ng,
+                                    n_test, smin, ray_min_sin, rj, tmp, beam2, rec_fid, counts,
+                                    bpx, bpy, box, boy, bal, bcf, nbuf, nmax)
             ng = 0
             gj = -1
 
@@ -909,11 +970,13 @@ def run_scan(dt, theta_p, theta_h, ranges, sig_coef, valid, v, w, geom, fpar, ip
                 if alive[gj] == 1 and fid[gj] == gfid and \
                         _grow_test(X, P, RAY, gj, gox, goy, gal, gr, gR, ng, tmp) <= grow_t2:
                     _grow_commit(X, P, RAY, RP, LM, st, nupd, fid, ev, nev, nis_out, nnis, gj,
-                                 gox, goy, gal, gr, gcf, gk, gnis, ng, ng, smin, ray_min_sin,
+                                 gox, goy, gal, gr, gR, gcf, gk, gnis, ng, ng, smin, ray_min_sin,
                                  rj, tmp)
                 else:
-                    nbuf = _grow_reject(gox, goy, gal, gr, gcf, gk, ng, rec_fid, counts, bpx,
-                                        bpy, box, boy, bal, bcf, 0, nmax)
+                    nbuf = _grow_refuse(X, P, RAY, RP, LM, st, nupd, fid, ev, nev, nis_out,
+                                        nnis, alive, gj, gfid, gox, goy, gal, gr, gR, gcf, gk,
+                                        gnis, ng, ng, smin, ray_min_sin, rj, tmp, beam2,
+                                        rec_fid, counts, bpx, bpy, box, boy, bal, bcf, 0, nmax)
                     nbuf = 0  # this sample matched: the window restarts after it
                 ng = 0
             if ng == 0:
@@ -936,15 +999,18 @@ def run_scan(dt, theta_p, theta_h, ranges, sig_coef, valid, v, w, geom, fpar, ip
             ng += 1
             if ng >= gm:
                 if _grow_test(X, P, RAY, j, gox, goy, gal, gr, gR, ng, tmp) > grow_t2:
-                    # the line turns at the end point: these samples are another surface's
-                    nbuf = _grow_reject(gox, goy, gal, gr, gcf, gk, ng, rec_fid, counts, bpx,
-                                        bpy, box, boy, bal, bcf, 0, nmax)
+                    # the line turns at or before the end point: the samples past the turn are
+                    # another surface's
+                    nbuf = _grow_refuse(X, P, RAY, RP, LM, st, nupd, fid, ev, nev, nis_out,
+                                        nnis, alive, j, fid[j], gox, goy, gal, gr, gR, gcf, gk,
+                                        gnis, ng, ng, smin, ray_min_sin, rj, tmp, beam2,
+                                        rec_fid, counts, bpx, bpy, box, boy, bal, bcf, 0, nmax)
                     ng = 0
                     gj = -1
                     st[j, S_GROW] = 0
                 else:
                     ng = _grow_commit(X, P, RAY, RP, LM, st, nupd, fid, ev, nev, nis_out,
-                                      nnis, j, gox, goy, gal, gr, gcf, gk, gnis, ng,
+                                      nnis, j, gox, goy, gal, gr, gR, gcf, gk, gnis, ng,
                                       ng - gm + 1, smin, ray_min_sin, rj, tmp)
             continue
         ekf_update(X, P, j, nu, h0, h1, R)  # eq. 28–30
@@ -1005,10 +1071,12 @@ def run_scan(dt, theta_p, theta_h, ranges, sig_coef, valid, v, w, geom, fpar, ip
         if alive[gj] == 1 and fid[gj] == gfid and \
                 _grow_test(X, P, RAY, gj, gox, goy, gal, gr, gR, ng, tmp) <= grow_t2:
             _grow_commit(X, P, RAY, RP, LM, st, nupd, fid, ev, nev, nis_out, nnis, gj, gox,
-                         goy, gal, gr, gcf, gk, gnis, ng, ng, smin, ray_min_sin, rj, tmp)
+                         goy, gal, gr, gR, gcf, gk, gnis, ng, ng, smin, ray_min_sin, rj, tmp)
         else:
-            nbuf = _grow_reject(gox, goy, gal, gr, gcf, gk, ng, rec_fid, counts, bpx, bpy, box,
-                                boy, bal, bcf, nbuf, nmax)
+            nbuf = _grow_refuse(X, P, RAY, RP, LM, st, nupd, fid, ev, nev, nis_out, nnis, alive,
+                                gj, gfid, gox, goy, gal, gr, gR, gcf, gk, gnis, ng, ng, smin,
+                                ray_min_sin, rj, tmp, beam2, rec_fid, counts, bpx, bpy, box, boy,
+                                bal, bcf, nbuf, nmax)
     return nbuf
 
 

@@ -28,6 +28,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from formats.errors import PipelineError
+from pipelines.lines import endtest
 from pipelines.lines import kernel as K
 from pipelines.lines.config import LinesConfig
 
@@ -313,7 +314,8 @@ class LineTracker:
         cfg = self.config
         self._chi2_tab = np.array([cfg.bootstrap_chi2_max(m)
                                    for m in range(cfg.bootstrap_max_samples + 1)])
-        self._grow_chi2 = cfg.grow_test_chi2_max  # a χ² quantile: once, not per scan
+        self._grow_chi2 = cfg.grow_test_chi2_max  # χ² quantiles: once, not per scan
+        self._end_chi2 = cfg.end_test_chi2_max
 
     # --- storage ------------------------------------------------------------------------------
     def _alloc(self, cap: int) -> None:
@@ -442,7 +444,7 @@ class LineTracker:
         fpar = np.array([cfg.gate_g2, qv + scan.q_v_extra, qw + scan.q_omega_extra, cfg.merge_sigma, cfg.bootstrap_max_sigma_phi_rad,
                          cfg.split_window_steps * dstep, sdir, boot_gap,
                          math.sin(cfg.endpoint_min_angle_rad), cfg.sigma_min_m,
-                         self._grow_chi2])
+                         self._grow_chi2, cfg.grow_test_turn_sigma ** 2])
         ipar = np.array([nb, cfg.split_misses, cfg.bootstrap_max_samples,
                          cfg.grow_test_samples if cfg.grow_test_prob is not None else 0],
                         dtype=np.int64)
@@ -472,6 +474,9 @@ class LineTracker:
         t_last = stamp_s + (float(t_rel[-1]) if n else 0.0)
         events = [self._event(row, scan_index, stamp_s + float(t_rel[row[1]]))
                   for row in ev[: nev[0]]]
+        if n >= 4 and math.isfinite(self._end_chi2):
+            events.extend(self._end_test(scan, rec_fid, rec_sig, scan_index,
+                                         stamp_s + t_rel))
 
         # age: scans lived (1 in the scan of birth)
         born = (self.alive > 0) & ((was != 1) | (self.fid != old_fid))
@@ -527,6 +532,128 @@ class LineTracker:
             nis=nis[: nnis[0]].copy(), record=rec)
         self.alive[self.alive == 2] = 0
         return report
+
+    def _end_test(self, scan: ScanSamples, rec_fid: np.ndarray, rec_sig: np.ndarray,
+                  scan_index: int, t_s: np.ndarray) -> list[TrackEvent]:
+        """The end test (:mod:`pipelines.lines.endtest`): a live feature whose first or last
+        matched samples of this scan turn its line gets the ray of the sample before them."""
+        cfg = self.config
+        n = scan.ranges.shape[0]
+        pose = endtest.frames_to_last(scan.dt_s, _vec("v_mps", scan.v_mps, n),
+                                      _vec("omega_radps", scan.omega_radps, n))
+        theta_h = _vec("theta_h", scan.theta_h, n)
+        o = self.geometry.projection_centre(theta_h)
+        c, s = np.cos(pose[:, 2]), np.sin(pose[:, 2])
+        ox = pose[:, 0] + c * o[:, 0] - s * o[:, 1]
+        oy = pose[:, 1] + s * o[:, 0] + c * o[:, 1]
+        al = theta_h + scan.theta_p + pose[:, 2]
+        R = rec_sig * rec_sig
+        r = scan.ranges
+        min_sin = math.sin(cfg.endpoint_min_angle_rad)
+        m = cfg.end_test_samples
+        beam = np.zeros(2)
+        out: list[TrackEvent] = []
+        for j in np.flatnonzero(self.alive == 1):
+            idx = np.flatnonzero(rec_fid == self.fid[j])
+            if idx.size < 4:
+                continue
+            rho, phi = float(self.X[j, 0]), float(self.X[j, 1])
+            for side, order in ((1, idx), (0, idx[::-1])):
+                q = endtest.kinked_tail(rho, phi, self.P[j], ox[order], oy[order], al[order],
+                                        r[order], R[order], m, self._end_chi2)
+                if q == 0:
+                    continue
+                k = int(order[-q - 1])  # the last sample before the turn keeps the ray
+                K.beam_line(ox[k], oy[k], al[k], beam)
+                if abs(math.sin(beam[1] - phi)) < min_sin:
+                    continue
+                self.RAY[j, side] = beam
+                self.RP[j, side] = 0.0
+                out.append(TrackEvent(
+                    "erode", scan_index, k, float(t_s[k]), (int(self.fid[j]),),
+                    f"{'end' if side else 'start'} test: the {q} matched samples "
+                    f"{'after' if side else 'before'} this one turn the line "
+                    f"(scan-level, χ²(1) at {1.0 - (1.0 - cfg.end_test_prob) / m:.6g})"))
+        out.extend(self._neighbour_test(rec_fid, ox, oy, al, r, R, scan_index, t_s))
+        return out
+
+    def _neighbour_test(self, rec_fid: np.ndarray, ox: np.ndarray, oy: np.ndarray,
+                        al: np.ndarray, r: np.ndarray, R: np.ndarray, scan_index: int,
+                        t_s: np.ndarray) -> list[TrackEvent]:
+        """The end test's neighbour rule (:mod:`pipelines.lines.endtest`): where feature A's
+        last run of matches is followed by feature B's first, A's last samples nearer B's line
+        (or B's first nearer A's) move the rays between them to the sample where they meet."""
+        cfg = self.config
+        mk = np.flatnonzero(rec_fid >= 0)
+        if mk.size < 2:
+            return []
+        f = rec_fid[mk]
+        cut = np.flatnonzero(f[1:] != f[:-1]) + 1
+        lo = np.concatenate([[0], cut])
+        hi = np.concatenate([cut, [mk.size]])
+        slot = {int(self.fid[j]): int(j) for j in np.flatnonzero(self.alive == 1)}
+        first_run = {}
+        last_run = {}
+        for u in range(lo.size):
+            first_run.setdefault(int(f[lo[u]]), u)
+            last_run[int(f[lo[u]])] = u
+        min_sin = math.sin(cfg.endpoint_min_angle_rad)
+        m = cfg.end_test_samples
+        beam = np.zeros(2)
+        out: list[TrackEvent] = []
+
+        def fits(j: int, ks: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            """NIS of the samples ks against feature j, and whether each passes its gate."""
+            rho, phi = float(self.X[j, 0]), float(self.X[j, 1])
+            rh = endtest.predicted_ranges(rho, phi, ox[ks], oy[ks], al[ks])
+            cd = np.cos(phi - al[ks])
+            with np.errstate(divide="ignore", invalid="ignore"):
+                h0 = 1.0 / cd
+                h1 = (ox[ks] * math.sin(phi) - oy[ks] * math.cos(phi)) / cd \
+                    + rh * np.tan(phi - al[ks])
+                S = (h0 * h0 * self.P[j, 0, 0] + 2.0 * h0 * h1 * self.P[j, 0, 1]
+                     + h1 * h1 * self.P[j, 1, 1] + R[ks])
+                nis = (r[ks] - rh) ** 2 / S
+            return nis, (nis <= cfg.gate_g2) & np.isfinite(nis)
+
+        def set_ray(j: int, side: int, k: int) -> bool:
+            K.beam_line(ox[k], oy[k], al[k], beam)
+            if abs(math.sin(beam[1] - self.X[j, 1])) < min_sin:
+                return False
+            self.RAY[j, side] = beam
+            self.RP[j, side] = 0.0
+            return True
+
+        for u in range(lo.size - 1):
+            fa, fb = int(f[lo[u]]), int(f[lo[u + 1]])
+            if fa == fb or last_run[fa] != u or first_run[fb] != u + 1:
+                continue
+            ja, jb = slot.get(fa), slot.get(fb)
+            if ja is None or jb is None:
+                continue
+            ia, ib = mk[lo[u]:hi[u]], mk[lo[u + 1]:hi[u + 1]]
+            ta = ia[-min(m, ia.size - 2):] if ia.size > 2 else ia[:0]
+            hb = ib[:min(m, ib.size - 2)] if ib.size > 2 else ib[:0]
+            moved = 0
+            if ta.size:
+                own, _ = fits(ja, ta)
+                oth, ok = fits(jb, ta)
+                q = endtest.likelier_tail(own, oth, ok, self._end_chi2)
+                if q and set_ray(ja, 1, int(ia[-q - 1])) and set_ray(jb, 0, int(ia[-q])):
+                    moved, k = q, int(ia[-q])
+            if not moved and hb.size:
+                own, _ = fits(jb, hb[::-1])
+                oth, ok = fits(ja, hb[::-1])
+                q = endtest.likelier_tail(own, oth, ok, self._end_chi2)
+                if q and set_ray(jb, 0, int(ib[q])) and set_ray(ja, 1, int(ib[q - 1])):
+                    moved, k = -q, int(ib[q])
+            if moved:
+                out.append(TrackEvent(
+                    "erode", scan_index, k, float(t_s[k]), (fa, fb),
+                    f"neighbour test: {abs(moved)} sample(s) where two features meet are "
+                    f"{'the second' if moved > 0 else 'the first'}'s (likelihood ratio): the "
+                    "rays move to where they meet (scan-level)"))
+        return out
 
     def _merge_collinear(self, scan_index: int, stamp: float) -> list[TrackEvent]:
         """Scan-level merge (``merge_max_gap_m``): live features on one line within

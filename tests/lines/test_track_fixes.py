@@ -11,6 +11,7 @@ import pytest
 
 from pipelines.lines import LinesConfig, LineTracker, ScanSamples, SensorGeometry
 from pipelines.lines.synthetic import ScanSimulator
+from tests.lines.conftest import ridge_first_face_nees
 
 QUIET = LinesConfig(range_sigma="fixed", v_noise_density_mps_sqrthz=0.0,
                     omega_noise_density_radps_sqrthz=0.0)
@@ -159,31 +160,15 @@ def test_growth_past_a_convex_corner_is_held_back():
     """A ridge (two faces meeting at 110°) seen from 2 m with a 3 cm range σ: the first samples of
     the second face lie inside the gate of the first face's extension. With the growth test the
     first face's line stays within its covariance of the truth (χ² over seeds) and samples are
-    refused; without it (the paper's rule) they turn the line."""
+    refused; without it (the paper's rule) they turn the line. (The end test is off in both, so
+    the growth test alone is measured.)"""
     from scipy.stats import chi2
 
-    from pipelines.lines.model import wrap_angle
-    from pipelines.lines.synthetic import segment_line_world
-
-    apex = np.array([2.0, 0.0])
-    a = apex + np.array([math.cos(math.radians(125)), math.sin(math.radians(125))])
-    b = apex + np.array([math.cos(math.radians(-125)), math.sin(math.radians(-125))])
-    world = np.array([[a, apex], [apex, b]])
-    beams = np.linspace(-math.radians(25), math.radians(25), 320)
-    rt, pt = segment_line_world(world[1])  # the face the sweep reaches first
-
     def nees(prob, seed):
-        tr = LineTracker(replace(QUIET, sigma_fixed_m=0.03, grow_test_prob=prob))
-        sim = ScanSimulator(world, beams, 1 / 4000, 0.1, sigma_m=0.03, seed=seed)
-        rejected = 0
-        for k in range(20):
-            rep = tr.step(sim.scan(k)[0], k, 0.1 * k)
-            rejected += rep.counts["grow_rejected"]
-        live = np.flatnonzero(rep.live())
-        i = live[int(np.argmin([abs(rep.rho[j] - rt) + abs(wrap_angle(rep.phi[j] - pt))
-                                for j in live]))]
-        e = np.array([rep.rho[i] - rt, wrap_angle(rep.phi[i] - pt)])
-        return float(e @ np.linalg.solve(rep.cov[i], e)), rejected
+        tr = LineTracker(replace(QUIET, sigma_fixed_m=0.03, grow_test_prob=prob,
+                                 end_test_samples=0))
+        n, reports = ridge_first_face_nees(tr, seed)
+        return n, sum(rep.counts["grow_rejected"] for rep in reports)
 
     with_test = [nees(0.999, s) for s in range(8)]
     without = [nees(None, s) for s in range(8)]
