@@ -581,8 +581,9 @@ class LineTracker:
                         al: np.ndarray, r: np.ndarray, R: np.ndarray, scan_index: int,
                         t_s: np.ndarray) -> list[TrackEvent]:
         """The end test's neighbour rule (:mod:`pipelines.lines.endtest`): where feature A's
-        last run of matches is followed by feature B's first, A's last samples nearer B's line
-        (or B's first nearer A's) move the rays between them to the sample where they meet."""
+        last run of matches is followed by feature B's first, A's last samples that B explains
+        better (inside B's gate, by their likelihood ratio; or B's first that A explains better)
+        move both rays to the sample where they meet. Its events are ``erode`` with ids (A, B)."""
         cfg = self.config
         mk = np.flatnonzero(rec_fid >= 0)
         if mk.size < 2:
