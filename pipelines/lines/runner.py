@@ -126,13 +126,15 @@ def check_scan(scan: r.LaserScan, max_beams: int) -> None:
         raise DataError("LaserScan holds no ranges")
     if n > max_beams:
         raise DataError(f"LaserScan holds {n} ranges, above max_beams = {max_beams}")
+    # a negative increment is a clockwise sweep (angle_min > angle_max): read as it is, the
+    # tracker follows the sweep's direction
     inc, a0, a1 = float(scan.angle_increment), float(scan.angle_min), float(scan.angle_max)
-    if not (math.isfinite(inc) and inc > 0):
-        raise DataError(f"LaserScan angle_increment must be a finite angle > 0, got {inc!r}")
+    if not (math.isfinite(inc) and inc != 0):
+        raise DataError(f"LaserScan angle_increment must be a finite non-zero angle, got {inc!r}")
     if not (math.isfinite(a0) and math.isfinite(a1)):
         raise DataError(f"LaserScan angle_min / angle_max must be finite, got {a0!r}, {a1!r}")
-    if (n - 1) * inc > 2 * math.pi + inc:
-        raise DataError(f"LaserScan of {n} samples every {inc:g} rad spans more than a turn")
+    if (n - 1) * abs(inc) > 2 * math.pi + abs(inc):
+        raise DataError(f"LaserScan of {n} samples every {abs(inc):g} rad spans more than a turn")
     expect = (a1 - a0) / inc + 1.0
     if abs(expect - n) > 1.5 + 1e-3 * n:
         raise DataError(f"LaserScan holds {n} ranges but angle_min..angle_max every "

@@ -250,6 +250,9 @@ class LaserBuildingOptions:
     Attributes:
         fov_deg, angle_step_deg: field of view (centred on the ``laser`` x axis) and beam
             spacing; ``floor(fov / step) + 1`` beams from ``-fov / 2``.
+        clockwise: the mirror turns the other way: beams from ``+fov / 2`` down, published
+            with ``angle_min > angle_max`` and a negative ``angle_increment`` (as drivers of
+            scanners mounted or configured that way do).
         scan_rate_hz: scans (mirror turns) per second.
         range_min_m, range_max_m: valid span (REP 117: -inf too close, +inf too far or no hit).
         sigma_near_m, sigma_far_m: range noise std at 0 m and at ``range_max_m`` (linear).
@@ -266,6 +269,7 @@ class LaserBuildingOptions:
 
     fov_deg: float = 180.0
     angle_step_deg: float = 0.25
+    clockwise: bool = False
     scan_rate_hz: float = 40.0
     range_min_m: float = 0.1
     range_max_m: float = 30.0
@@ -311,9 +315,10 @@ class LaserBuildingOptions:
 
     @property
     def angles_rad(self) -> np.ndarray:
-        """``(n_beams,)`` beam angles in the ``laser`` frame."""
-        return math.radians(-0.5 * self.fov_deg) + math.radians(self.angle_step_deg) * np.arange(
+        """``(n_beams,)`` beam angles in the ``laser`` frame, in the order they are taken."""
+        a = math.radians(-0.5 * self.fov_deg) + math.radians(self.angle_step_deg) * np.arange(
             self.n_beams)
+        return -a if self.clockwise else a
 
     @property
     def time_increment_s(self) -> float:
@@ -434,7 +439,8 @@ def _scan_stream(model: LaserBuildingModel, n_scans: int,
         ranges, inten = model.measure(exact, rng)
         stamp = int(exact["t_ns"][0])  # ROS: the header stamp is the first beam's time
         scan = LaserScan(Header(stamp, "laser"), float(angles[0]), float(angles[-1]),
-                         math.radians(opt.angle_step_deg), opt.time_increment_s,
+                         (-1.0 if opt.clockwise else 1.0) * math.radians(opt.angle_step_deg),
+                         opt.time_increment_s,
                          1.0 / opt.scan_rate_hz, opt.range_min_m, opt.range_max_m, ranges, inten)
         yield "/scan", int(exact["t_ns"][-1]), scan  # published after the last beam
 
@@ -585,7 +591,7 @@ SCENARIO = register(Scenario(
         "near, +inf far or no hit, NaN grazing or a 0.2 % dropout); sigma = 1 cm + 2 cm * r/30 m;\n"
         "intensity = 1000 reflectivity cos(incidence) / (1 + (r/10 m)^2) (walls 0.8, pillars\n"
         "0.6, boxes 0.35). /odom (50 Hz) drifts: distance +2 %, yaw rate x1.01 + 0.001 rad/s\n"
-        "while moving, white noise 0.005. Options: fov_deg, angle_step_deg, scan_rate_hz,\n"
+        "while moving, white noise 0.005. Options: fov_deg, angle_step_deg, clockwise, scan_rate_hz,\n"
         "range_max_m, sigma_near_m, sigma_far_m, odom_scale_error, odom_yaw_bias_rads, laps, ...\n"
         "Tests: line extraction and tracking at LIDAR density, odometry correction, loop closure."
     ),

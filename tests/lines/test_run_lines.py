@@ -284,3 +284,20 @@ def test_head_joint_missing_is_degraded_not_a_silent_fixed_scanner(tmp_path: Pat
     assert m["head"] == "fixed" and m["status"] == "degraded"
     assert any("does not reach the scans' frame" in d and "disconnected" in d
                for d in m["degraded"])
+
+
+def test_a_clockwise_scanner_with_a_negative_increment(tmp_path: Path) -> None:
+    """Drivers of scanners that sweep clockwise publish angle_min > angle_max and a negative
+    angle_increment: the run reads it as it is (the tracker follows the sweep's direction)
+    and tracks the building as well as the counter-clockwise scanner of the fixture."""
+    log = lb.make(5, BUILDING_S, clockwise=True)
+    msgs = list(log.messages)
+    scan = next(rec for topic, _, rec in msgs if topic == "/scan")
+    assert scan.angle_increment < 0 and scan.angle_min > scan.angle_max
+    path = write(tmp_path / "cw.mcap", msgs, log.side_files)
+    res = scanloc("run", path, "--pipeline", "lines", "--preset", "planar", "--no-plots",
+                  "--out", tmp_path / "o")
+    assert res.exit_code == 0, res.output
+    s = manifest(tmp_path / "o")["lines_score"]
+    assert s["segments_tracked"] >= 8 and s["fraction_tracked"] > 0.8
+    assert s["rho_error_mean_m"] < 0.03 and s["fragments_mean"] < 1.3
