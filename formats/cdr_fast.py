@@ -60,7 +60,7 @@ _F8 = np.dtype("<f8")
 _U32 = struct.Struct("<I")
 _STAMP_SIGNED = struct.Struct("<iII")  # sec, nanosec, frame_id length
 _STAMP_UNSIGNED = struct.Struct("<III")  # mcap_ros2's built-in Time: uint32 sec
-_SCAN = struct.Struct("<7fI")  # angle_min ... range_max, len(ranges)
+_SCAN = struct.Struct("<7f")  # angle_min ... range_max
 _D3 = struct.Struct("<3d")
 _D4 = struct.Struct("<4d")
 _D6 = struct.Struct("<6d")
@@ -259,13 +259,9 @@ def _covariance(data: Payload, pos: int, n: int) -> np.ndarray:
 def decode_laserscan(data: Payload, stamp: struct.Struct) -> LaserScan:
     header, pos = _header(data, stamp)
     pos += (4 - pos) & 3
-    *limits, n = _SCAN.unpack_from(data, pos)
-    pos += 32
-    end = pos + 4 * n
-    if end > len(data):
-        raise _past_end(data, f"{n}-element array", pos, 4 * n)
-    ranges = np.frombuffer(data, _F4, n, pos)
-    intensities, _ = _floats(data, end, _F4)
+    limits = _SCAN.unpack_from(data, pos)
+    ranges, pos = _floats(data, pos + 28, _F4)
+    intensities, _ = _floats(data, pos, _F4)
     return LaserScan(header, *limits, ranges, intensities)
 
 

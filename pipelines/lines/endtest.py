@@ -63,31 +63,22 @@ def frames_to_last(dt: np.ndarray, v: np.ndarray, w: np.ndarray) -> np.ndarray:
 def kinked_tail(rho: float, phi: float, P: np.ndarray, ox: np.ndarray, oy: np.ndarray,
                 alpha: np.ndarray, r: np.ndarray, R: np.ndarray, m: int,
                 t2_max: float) -> int:
-    """How many of the last samples turn the line (0: none). Samples in scan order, in the
-    line's frame: beam origins ``ox, oy``, directions ``alpha``, ranges ``r``, variances ``R``."""
+    """How many of the last samples turn the line (0: none): the tail of 2 … m samples, the
+    one before it kept, whose turn statistic is largest (:func:`pipelines.lines.kernel.best_turn`)
+    if it exceeds ``t2_max``. Samples in scan order, in the line's frame: beam origins
+    ``ox, oy``, directions ``alpha``, ranges ``r``, variances ``R``."""
     n = r.shape[0]
-    best_t, best_q = t2_max, 0
-    e = np.zeros(2)
-    beam = np.zeros(2)
-    for q in range(2, min(m, n - 1) + 1):
-        i = n - q - 1  # the sample before the tail: the turn is at its point on the line
-        K.beam_line(ox[i], oy[i], alpha[i], beam)
-        if not K.intersect(rho, phi, beam[0], beam[1], e):
-            continue
-        t2 = K.kink_statistic(rho, phi, P, e[0], e[1], ox[n - q:], oy[n - q:],
-                              alpha[n - q:], r[n - q:], R[n - q:], q)
-        if t2 > best_t:
-            best_t, best_q = t2, q
-    return best_q
+    q_max = min(m, n - 1)
+    if q_max < 2:
+        return 0
+    t2, c = K.best_turn(rho, phi, P, np.ascontiguousarray(ox), np.ascontiguousarray(oy),
+                        np.ascontiguousarray(alpha), np.ascontiguousarray(r),
+                        np.ascontiguousarray(R), n, n - q_max, n - 1, _NO_POINT, np.zeros(2),
+                        np.zeros(2))
+    return n - c if t2 > t2_max else 0
 
 
-def predicted_ranges(rho: float, phi: float, ox: np.ndarray, oy: np.ndarray,
-                     alpha: np.ndarray) -> np.ndarray:
-    """Eq. 20: the range at which each beam meets the line (NaN where it does not, ahead)."""
-    cd = np.cos(phi - alpha)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        rh = (rho - ox * math.cos(phi) - oy * math.sin(phi)) / cd
-    return np.where((np.abs(cd) > 1e-9) & (rh > 0.0), rh, np.nan)
+_NO_POINT = np.full(2, np.nan)  # best_turn's end point: none (every tail keeps a sample)
 
 
 def likelier_tail(nis_own: np.ndarray, nis_other: np.ndarray, other_ok: np.ndarray,

@@ -395,28 +395,60 @@ def _grow_reject(gox, goy, gal, gr, gcf, gk, ng, rec_fid, counts, bpx, bpy, box,
 
 
 @njit(cache=True)
-def _grow_keep(X, P, RAY, j, gox, goy, gal, gr, gR, n_test, ng, tmp, beam):
-    """Of ``ng`` held growth samples that failed the growth test (``n_test`` ≥ ``ng`` with the
-    turn evidence), how many before the turn are still feature j's: the change point c
-    (0 ≤ c < ng) whose turn statistic (:func:`kink_statistic`) for the samples c … n_test − 1
-    about the line's point on the beam of sample c − 1 (c = 0: the end point) is largest. (A
-    rejection of them all gave the next face's bootstrap the last samples of this one.)"""
-    best_t = -1.0
-    best_c = 0
-    for c in range(ng):
-        if c == 0:
-            ok = intersect(X[j, 0], X[j, 1], RAY[j, 1, 0], RAY[j, 1, 1], tmp)
+def nis_against(rho, phi, P, ox, oy, al, r, R, out):
+    """``out[i]``: the NIS of sample i against the line (ρ, φ) with covariance P, as the gate
+    takes it (eq. 21–22, 27) with range variance ``R[i]``; NaN where its beam does not meet the
+    line ahead."""
+    rj = np.zeros(3)
+    for i in range(r.shape[0]):
+        if range_and_jacobian(rho, phi, ox[i], oy[i], al[i], rj):
+            S = (rj[1] * rj[1] * P[0, 0] + 2.0 * rj[1] * rj[2] * P[0, 1]
+                 + rj[2] * rj[2] * P[1, 1] + R[i])
+            out[i] = (r[i] - rj[0]) ** 2 / S
         else:
-            beam_line(gox[c - 1], goy[c - 1], gal[c - 1], beam)
-            ok = intersect(X[j, 0], X[j, 1], beam[0], beam[1], tmp)
-        if not ok:
-            continue
-        t = kink_statistic(X[j, 0], X[j, 1], P[j], tmp[0], tmp[1], gox[c:], goy[c:], gal[c:],
-                           gr[c:], gR[c:], n_test - c)
+            out[i] = np.nan
+
+
+@njit(cache=True)
+def best_turn(rho, phi, P, ox, oy, al, r, R, n, c_lo, c_hi, e_end, tmp, beam):
+    """The change point of ``n`` samples (scan order) on the line (ρ, φ): the c in
+    [c_lo, c_hi) whose turn statistic (:func:`kink_statistic`) for the samples c … n − 1 about
+    the line's point on the beam of sample c − 1 (c = 0: the point ``e_end``, NaN for none) is
+    largest. Returns (T, c); (−1, −1) when no c gives a statistic. The growth test's refusal
+    (:func:`_grow_keep`) and the scan-level end test (``pipelines.lines.endtest``) use it."""
+    best_t = -1.0
+    best_c = -1
+    for c in range(c_lo, c_hi):
+        if c == 0:
+            if not (e_end[0] == e_end[0]):  # NaN: no end point
+                continue
+            tmp[0] = e_end[0]
+            tmp[1] = e_end[1]
+        else:
+            beam_line(ox[c - 1], oy[c - 1], al[c - 1], beam)
+            if not intersect(rho, phi, beam[0], beam[1], tmp):
+                continue
+        t = kink_statistic(rho, phi, P, tmp[0], tmp[1], ox[c:], oy[c:], al[c:], r[c:], R[c:],
+                           n - c)
         if t > best_t:
             best_t = t
             best_c = c
-    return best_c
+    return best_t, best_c
+
+
+@njit(cache=True)
+def _grow_keep(X, P, RAY, j, gox, goy, gal, gr, gR, n_test, ng, tmp, beam):
+    """Of ``ng`` held growth samples that failed the growth test (``n_test`` ≥ ``ng`` with the
+    turn evidence), how many before the turn are still feature j's: the change point c
+    (0 ≤ c < ng, :func:`best_turn`; c = 0 turns at the end point). (A rejection of them all gave
+    the next face's bootstrap the last samples of this one.)"""
+    e_end = np.full(2, np.nan)
+    if intersect(X[j, 0], X[j, 1], RAY[j, 1, 0], RAY[j, 1, 1], tmp):
+        e_end[0] = tmp[0]
+        e_end[1] = tmp[1]
+    _, c = best_turn(X[j, 0], X[j, 1], P[j], gox, goy, gal, gr, gR, n_test, 0, ng, e_end, tmp,
+                     beam)
+    return max(c, 0)
 
 
 @njit(cache=True)

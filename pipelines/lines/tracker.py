@@ -605,17 +605,11 @@ class LineTracker:
 
         def fits(j: int, ks: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
             """NIS of the samples ks against feature j, and whether each passes its gate."""
-            rho, phi = float(self.X[j, 0]), float(self.X[j, 1])
-            rh = endtest.predicted_ranges(rho, phi, ox[ks], oy[ks], al[ks])
-            cd = np.cos(phi - al[ks])
-            with np.errstate(divide="ignore", invalid="ignore"):
-                h0 = 1.0 / cd
-                h1 = (ox[ks] * math.sin(phi) - oy[ks] * math.cos(phi)) / cd \
-                    + rh * np.tan(phi - al[ks])
-                S = (h0 * h0 * self.P[j, 0, 0] + 2.0 * h0 * h1 * self.P[j, 0, 1]
-                     + h1 * h1 * self.P[j, 1, 1] + R[ks])
-                nis = (r[ks] - rh) ** 2 / S
-            return nis, (nis <= cfg.gate_g2) & np.isfinite(nis)
+            nis = np.empty(ks.size)
+            K.nis_against(float(self.X[j, 0]), float(self.X[j, 1]), self.P[j], ox[ks], oy[ks],
+                          al[ks], r[ks], R[ks], nis)
+            with np.errstate(invalid="ignore"):
+                return nis, (nis <= cfg.gate_g2) & np.isfinite(nis)
 
         def set_ray(j: int, side: int, k: int) -> bool:
             K.beam_line(ox[k], oy[k], al[k], beam)
