@@ -260,6 +260,11 @@ def _quat_z(yaw: float) -> dict[str, float]:
     return {"x": 0.0, "y": 0.0, "z": math.sin(0.5 * yaw), "w": math.cos(0.5 * yaw)}
 
 
+def _quat_z_upside_down(yaw: float) -> dict[str, float]:
+    """Rz(yaw) Rx(π): a scanner mounted upside down, yaw the direction of its x axis."""
+    return {"x": math.cos(0.5 * yaw), "y": math.sin(0.5 * yaw), "z": 0.0, "w": 0.0}
+
+
 def marker_stream(res: Any) -> Iterator[tuple[int, str, str, dict[str, Any]]]:
     """Per scan, one MarkerArray: the confirmed and tentative features as LINE_LIST strips in
     the odometry frame (namespaces ``confirmed`` / ``tentative``, replaced every scan)."""
@@ -295,6 +300,7 @@ def scan_stream(res: Any) -> Iterator[tuple[int, str, str, dict[str, Any]]]:
     row = {int(k): i for i, k in enumerate(np.asarray(s.scan).tolist())}
     rg = res.ranges
     frame = res.laser_frame or "laser"
+    laser_rotation = _quat_z_upside_down if res.geometry.get("upside_down") else _quat_z
     for j in range(len(rg)):
         i = row.get(int(rg.scan[j]))
         if i is None:
@@ -309,7 +315,7 @@ def scan_stream(res: Any) -> Iterator[tuple[int, str, str, dict[str, Any]]]:
             {"header": {"stamp": _stamp(t), "frame_id": res.body_frame},
              "child_frame_id": frame,
              "transform": {"translation": {"x": float(laser[0]), "y": float(laser[1]), "z": 0.0},
-                           "rotation": _quat_z(float(laser[2]))}},
+                           "rotation": laser_rotation(float(laser[2]))}},
         ]
         yield t, "/tf", "tf2_msgs/msg/TFMessage", {"transforms": tfs}
         h = np.asarray(rg.header[j])

@@ -77,6 +77,9 @@ class LinesRunConfig:
             eq. 15–19, ``docs/lines.md``); ``none``: from TF (else 0: O_p on the axis).
         sensor_yaw_rad: the head's zero direction (fixed scanner: its mounting yaw) in
             ``body_frame``, rad; ``none``: from TF (else 0, facing forward).
+        sensor_upside_down: a fixed scanner mounted upside down (its z axis down in
+            ``body_frame``: its beam angles turn the other way there); ``none``: from TF (else
+            upright).
         segments: true segments to score against (``.segments.json``, world frame); ``none``:
             ``<log stem>.segments.json`` beside the log when it exists.
         plot_scans: scan indices (0 = first scan) drawn with their samples, gates and
@@ -109,6 +112,7 @@ class LinesRunConfig:
     sensor_r0_m: float | None = None
     sensor_phi0_rad: float | None = None
     sensor_yaw_rad: float | None = None
+    sensor_upside_down: bool | None = None
     segments: str | None = None
     plot_scans: tuple[int, ...] = ()
     max_beams: int = 16384
@@ -137,6 +141,7 @@ class LinesRunConfig:
             "sensor_r0_m": optional(number(ge=0, le=100)),
             "sensor_phi0_rad": optional(number(ge=-2 * math.pi, le=2 * math.pi)),
             "sensor_yaw_rad": optional(number(ge=-2 * math.pi, le=2 * math.pi)),
+            "sensor_upside_down": optional(Rule("bool")),
             "segments": optional(Rule("text")),
             "plot_scans": Rule("any"),
             "max_beams": integer(ge=2, le=1_000_000),

@@ -46,7 +46,7 @@ from typing import Any
 import numpy as np
 
 from formats import records as r
-from formats.errors import DataError, PipelineError, TopicError
+from formats.errors import ConfigError, DataError, PipelineError, TopicError
 from pipelines.common.frames import STATIC_UNTIL_NS, FrameTree
 from pipelines.common.rows import Columns, RowsFactory
 from pipelines.common.wheels import MAX_RATE_RADPS, MAX_SPEED_MPS, WheelEncoders
@@ -70,6 +70,7 @@ from pipelines.lines.tracker import (
 from pipelines.registry import RunContext, RunnerAdapter, RunResult
 
 MAX_SCAN_DURATION_S = 10.0  # samples × time_increment beyond this is not a scan
+MAX_SCAN_TILT_DEG = 5.0  # a fixed scanner's scan plane tilted more than this: degraded
 MAX_RANGE_M = 1e5  # a range_max beyond this is taken as "no limit" for scoring's ray cast
 PLOT_SCANS_DEFAULT = (0.15, 0.4, 0.65, 0.9)  # fractions of the run drawn when plot_scans is empty
 TF_HEAD_POINTS = 9  # head-angle lookups per scan in head = tf mode (interpolated between)
@@ -450,6 +451,7 @@ class LinesRun:
             mode = "tf" if until is not None and until != STATIC_UNTIL_NS else "fixed"
             self.head_mode = mode
         tf: dict[str, float] = {}
+        upside_down = bool(cfg.sensor_upside_down)
         if mode == "fixed":
             T = fr.lookup(body, frame, t_ns) if frame else None
             if T is None and frame:
@@ -457,6 +459,15 @@ class LinesRun:
             if T is not None:
                 x, y, yaw = planar_of(T)
                 tf = {"l_m": x, "e_m": y, "r0_m": 0.0, "phi0_rad": 0.0, "yaw_rad": yaw}
+                # the scan plane: the scanner's z axis in body_frame (the beams turn about it)
+                z_up = float(T[2, 2])
+                if cfg.sensor_upside_down is None:
+                    upside_down = z_up < 0.0
+                tilt = math.degrees(math.acos(min(1.0, abs(z_up))))
+                if tilt > MAX_SCAN_TILT_DEG:
+                    self.degraded.append(
+                        f"the scan plane of {frame} is tilted {tilt:.1f}° from {body}'s (TF): "
+                        "the tracker takes every beam as horizontal")
             missing = f"{body} -> {frame or '(no frame id)'}"
         else:
             T_mount = fr.lookup(body, cfg.head_mount_frame) if mode == "joint" else \
@@ -503,13 +514,21 @@ class LinesRun:
         if mode == "fixed" and values["r0_m"] != 0.0:
             self.notes.append("head=fixed with sensor_r0_m != 0: the beams leave r0 from the "
                               "mount point at the fixed yaw")
+        if upside_down and mode != "fixed":
+            raise ConfigError("sensor_upside_down is for a fixed scanner (head = fixed), "
+                              f"this run's head is {mode}")
+        if upside_down:
+            why = "config" if cfg.sensor_upside_down else "TF: its z axis points down"
+            self.notes.append(f"the scanner is mounted upside down ({why}): its beam angles "
+                              f"are mirrored into {body}")
         geom = SensorGeometry(values["l_m"], values["r0_m"], values["phi0_rad"], values["e_m"])
         self.tracker.geometry = geom
         self.notes.append(
             f"sensor: head {mode}; l = {values['l_m']:.4g} m, e = {values['e_m']:.4g} m, "
             f"r0 = {values['r0_m']:.4g} m, phi0 = {values['phi0_rad']:.4g} rad, yaw = "
             f"{values['yaw_rad']:.4g} rad ({', '.join(sorted(set(source.values())))})")
-        return {"head": mode, **values, "source": source, "frame": frame}
+        return {"head": mode, **values, "upside_down": upside_down, "source": source,
+                "frame": frame}
 
     def _head_angles(self, t: np.ndarray, t0: int, end: int) -> tuple[np.ndarray, bool]:
         """θ_h per sample (without the zero direction), and whether the data covered it."""
@@ -564,6 +583,8 @@ class LinesRun:
         dt[0] = dt0
         dt[1:] = np.diff(t) * 1e-9
         theta_p = float(scan.angle_min) + float(scan.angle_increment) * np.arange(n)
+        if geom["upside_down"]:
+            theta_p = -theta_p  # the beam at laser angle θ points along −θ in body_frame
         inten = np.asarray(scan.intensities, dtype=np.float64)
         # each sample gets the odometry over its own dt (the scan's mean v, w is kept for the
         # outputs and the odometry dead reckoning, which integrate the same twist)

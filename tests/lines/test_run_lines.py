@@ -301,3 +301,70 @@ def test_a_clockwise_scanner_with_a_negative_increment(tmp_path: Path) -> None:
     s = manifest(tmp_path / "o")["lines_score"]
     assert s["segments_tracked"] >= 8 and s["fraction_tracked"] > 0.8
     assert s["rho_error_mean_m"] < 0.03 and s["fragments_mean"] < 1.3
+
+
+def _laser_rotated(msgs, quat_xyzw, mirror_scans: bool):
+    """The log with the ``base_link -> laser`` rotation replaced (position kept) and, for a
+    scanner turned over, each scan's angles given in its own (mirrored) frame."""
+    from formats.records import TFMessage
+
+    out = []
+    for topic, t, rec in msgs:
+        if topic == "/scan" and mirror_scans:
+            rec = dataclasses.replace(rec, angle_min=-rec.angle_min, angle_max=-rec.angle_max,
+                                      angle_increment=-rec.angle_increment)
+        elif topic == "/tf_static":
+            rec = TFMessage(tuple(
+                dataclasses.replace(tr, quat_xyzw=np.asarray(quat_xyzw, dtype=float))
+                if tr.child_frame_id == "laser" else tr for tr in rec.transforms))
+        out.append((topic, t, rec))
+    return out
+
+
+def test_an_upside_down_scanner_is_read_through_its_tf(tmp_path: Path) -> None:
+    """A scanner mounted upside down (TF rolls ``laser`` by π) sweeps counter-clockwise in its
+    own frame and clockwise in ``base_link``. Read through TF it gives exactly what the same
+    beams give published clockwise in an upright frame; taken as upright (the override) it
+    tracks a mirrored world."""
+    log = lb.make(5, BUILDING_S, clockwise=True)
+    msgs = list(log.messages)
+    cw = write(tmp_path / "cw.mcap", msgs, log.side_files)
+    yaw = math.radians(1.0)  # the scenario's laser_yaw_deg
+    flipped = _laser_rotated(msgs, [math.cos(yaw / 2), math.sin(yaw / 2), 0.0, 0.0], True)
+    ud = write(tmp_path / "ud.mcap", flipped, log.side_files)
+    runs = {}
+    for name, path, extra in (("cw", cw, []), ("ud", ud, []),
+                              ("ud_upright", ud, ["--set", "sensor_upside_down=false"])):
+        res = scanloc("run", path, "--pipeline", "lines", "--preset", "planar", "--no-plots",
+                      "--export-mcap", *extra, "--out", tmp_path / name)
+        assert res.exit_code == 0, res.output
+        runs[name] = manifest(tmp_path / name)
+    assert runs["ud"]["sensor_geometry"]["upside_down"] is True
+    assert any("upside down" in n for n in runs["ud"]["notes"])
+    assert runs["ud"]["lines_score"] == runs["cw"]["lines_score"]
+    assert runs["ud_upright"]["lines_score"]["fraction_tracked"] < \
+        0.75 * runs["ud"]["lines_score"]["fraction_tracked"]
+    # the exported TF carries the roll, so a viewer draws the raw scans where they were
+    with open(tmp_path / "ud" / "result.mcap", "rb") as f:
+        dec = DecoderFactory()
+        for schema, channel, message in make_reader(f).iter_messages(topics=["/tf"]):
+            tf = dec.decoder_for(channel.message_encoding, schema)(message.data)
+            laser = [t for t in tf.transforms if t.child_frame_id == "laser"][0]
+            q = laser.transform.rotation
+            assert (q.x, q.y, q.z, q.w) == pytest.approx((math.cos(yaw / 2), math.sin(yaw / 2),
+                                                           0.0, 0.0))
+            break
+
+
+def test_a_tilted_scan_plane_is_degraded(building_msgs, tmp_path: Path) -> None:
+    msgs, side = building_msgs
+    pitch = math.radians(20.0)
+    log = write(tmp_path / "tilt.mcap",
+                _laser_rotated(msgs, [0.0, math.sin(pitch / 2), 0.0, math.cos(pitch / 2)], False),
+                side)
+    res = scanloc("run", log, "--pipeline", "lines", "--preset", "planar", "--no-plots",
+                  "--out", tmp_path / "o")
+    assert res.exit_code == 0, res.output
+    m = manifest(tmp_path / "o")
+    assert m["status"] == "degraded"
+    assert any("tilted 20.0°" in d for d in m["degraded"])
