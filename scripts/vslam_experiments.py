@@ -23,7 +23,8 @@ estimate's own covariance turned into ENU; the 3-DoF position ANEES with its cor
 95 % interval from ``scanloc eval --json`` (``anees_pos``, ``anees_pos_lo_corr``/``_hi_corr``). Per
 run: the loop closures (``loop_closures.csv``) and the landmark map (``landmarks.csv``) against the
 simulator's billboards (``<log>.landmarks.json``): for each landmark with a 3-D σ
-(``sqrt(cov_ee + cov_nn + cov_uu)``) below 2 m, the distance to the nearest billboard rectangle
+(``sqrt(cov_ee + cov_nn + cov_uu)``) below 3.5 m (a landmark's covariance in G holds its map's
+base's, and so the receiver's height bias, σ 3 m), the distance to the nearest billboard rectangle
 (the patch spanned by its corners) and to the nearest billboard centre; their medians and count;
 also, to tell the map's height error from its horizontal one, the median horizontal distance to
 the nearest billboard's footprint (the segment under it) and the median height above the
@@ -60,7 +61,7 @@ SAMPLE_LOG = ROOT / "sample_logs" / "outdoor-gps.bag"
 SIMULATE_MEMS = ("outdoor-gps", "--format", "ros1", "--seed", "5", "--set", "camera_rate_hz=5",
                  "--set", "jpeg_quality=70", "--set", "gnss_raw=true", "--set", "sensor_grade=mems")
 LAP_M = 300.0  # the loop's length (the simulator's loop_length_m)
-LANDMARK_SIGMA_MAX_M = 2.0
+LANDMARK_SIGMA_MAX_M = 3.5  # the base's σ (≈ 0.9, 0.9, 1.7 m) is in every landmark's
 SOLUTIONS = (("gps", "GPS alone"), ("ekfi", "EKF-I"), ("ekfi_coupled", "EKF-I coupled"),
              ("fused", "fused"))
 # Berrabah et al. 2011 where they give a figure (the fused solution's laps: fig. of the two laps)
@@ -379,7 +380,7 @@ def table_solutions(results: list[dict[str, Any]]) -> str:
 
 
 def table_maps(results: list[dict[str, Any]]) -> str:
-    lines = ["| run | lap boundary [s] | loop closures | at [s] | landmarks (σ₃ < 2 m / all) "
+    lines = [f"| run | lap boundary [s] | loop closures | at [s] | landmarks (σ₃ < {LANDMARK_SIGMA_MAX_M:g} m / all) "
              "| median 3-D distance to the nearest billboard patch [m] | … to the nearest centre [m] "
              "| … horizontally to a billboard's footprint [m] | median up − the centre's up [m] "
              "| run wall [s] |",

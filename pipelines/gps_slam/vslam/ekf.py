@@ -10,7 +10,8 @@ State ``x`` and its full covariance ``P`` (eq. 14), in this order::
                               east, wrapped to (−π, π])                          indices 0:4
     b_g = [b_e, b_n, b_u]     GPS position bias (m), first-order Gauss–Markov     indices 4:7
     c   = [x_c, y_c, z_c, ψ_c]  stochastic clone of r (:meth:`VslamEkf.clone_pose`) 7:11
-    landmarks                 one contiguous block each, in insertion order, from 11 on
+    bases, landmarks          one contiguous block each, in insertion order, from 11 on:
+                              a local map's base ``B_k = [x, y, z, ψ]`` (4) and the landmarks
 
 Roll and pitch are not states: the integration filter EKF-I gives them with each prediction
 (default 0; the last values given are used by the observations that follow unless they pass
@@ -74,8 +75,8 @@ IR = slice(0, 4)  # robot [x, y, z, ψ]
 IB = slice(4, 7)  # GPS bias
 IC = slice(7, 11)  # clone of the robot pose
 N_FIXED = 11
-XYZ, INVERSE_DEPTH = "xyz", "inverse_depth"
-_SIZE = {XYZ: 3, INVERSE_DEPTH: 6}
+XYZ, INVERSE_DEPTH, BASE = "xyz", "inverse_depth", "base"
+_SIZE = {XYZ: 3, INVERSE_DEPTH: 6, BASE: 4}
 _E = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 0.0]])  # [e_z]×
 _DIAG4 = (np.arange(4), np.arange(4))
 _DIAG3B = (np.arange(4, 7), np.arange(4, 7))
@@ -370,7 +371,8 @@ class VslamEkf:
         P[IR, IR] = P[IC, IC] = P[IR, IC] = P[IC, IR] = Pr  # the clone is the pose at t0
         P[IB, IB] = Pb
         self._P = P
-        self._blocks: dict[int, _Block] = {}
+        # landmarks under their integer ids, bases under (BASE, k); dict order is state order
+        self._blocks: dict[int | tuple[str, int], _Block] = {}
         self._next_id = 0
         self._issued: set[int] = set()
 
@@ -404,18 +406,47 @@ class VslamEkf:
     def P(self) -> np.ndarray:
         return self._P.copy()
 
+    def cov_block(self, idx: np.ndarray) -> np.ndarray:
+        """``P[idx, idx]`` (a copy) for state indices ``idx``."""
+        idx = np.asarray(idx, dtype=np.intp)
+        return self._P[np.ix_(idx, idx)].copy()
+
     @property
     def size(self) -> int:
-        """State dimension (11 + 3 per XYZ + 6 per inverse-depth landmark)."""
+        """State dimension (11 + 4 per base + 3 per XYZ + 6 per inverse-depth landmark)."""
         return len(self._x)
 
     @property
     def ids(self) -> tuple[int, ...]:
         """Landmark ids in state order."""
-        return tuple(self._blocks)
+        return tuple(k for k in self._blocks if isinstance(k, int))
+
+    @property
+    def base_ids(self) -> tuple[int, ...]:
+        """Ids of the bases in the state (:meth:`add_base`), in state order."""
+        return tuple(k[1] for k in self._blocks if isinstance(k, tuple))
+
+    def has_base(self, base_id: int) -> bool:
+        return (BASE, int(base_id)) in self._blocks
+
+    def base_slice(self, base_id: int) -> slice:
+        """State indices of base ``base_id``."""
+        try:
+            b = self._blocks[(BASE, int(base_id))]
+        except KeyError:
+            raise PipelineError(f"vslam ekf: no base {base_id} in the state") from None
+        return slice(b.offset, b.offset + 4)
+
+    def base(self, base_id: int) -> np.ndarray:
+        """``B_k = [x, y, z, ψ]`` in G (its current estimate)."""
+        return self._x[self.base_slice(base_id)].copy()
+
+    def base_cov(self, base_id: int) -> np.ndarray:
+        s = self.base_slice(base_id)
+        return self._P[s, s].copy()
 
     def __contains__(self, lm_id: object) -> bool:
-        return lm_id in self._blocks
+        return isinstance(lm_id, (int, np.integer)) and int(lm_id) in self._blocks
 
     def kind(self, lm_id: int) -> str:
         """``"xyz"`` or ``"inverse_depth"``."""
@@ -446,16 +477,18 @@ class VslamEkf:
             out[k] = y if b.kind == XYZ else inverse_depth_to_xyz(y)[0]
         return out
 
-    def xyz_joint(self, ids: Iterable[int], with_pose: bool = True
-                  ) -> tuple[np.ndarray, np.ndarray]:
+    def xyz_joint(self, ids: Iterable[int], with_pose: bool = True,
+                  lead: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Mean and covariance of ``[r (4)?, m_1 (3), ..., m_K (3)]``, all landmarks in XYZ
-        (inverse depth converted to first order, with every cross-covariance)."""
+        (inverse depth converted to first order, with every cross-covariance); ``lead``: state
+        indices to put first instead of ``r`` (a base's)."""
         ids = list(ids)
         rows: list[tuple[np.ndarray, np.ndarray]] = []  # (state indices, J block)
         means: list[np.ndarray] = []
-        if with_pose:
-            rows.append((np.arange(4), np.eye(4)))
-            means.append(self._x[IR])
+        if lead is not None or with_pose:
+            li = np.arange(4) if lead is None else np.asarray(lead, dtype=np.intp)
+            rows.append((li, np.eye(len(li))))
+            means.append(self._x[li])
         for i in ids:
             b = self._block(i)
             idx = np.arange(b.offset, b.offset + b.size)
@@ -570,7 +603,7 @@ class VslamEkf:
         return self._append(pt, C, X, XYZ)
 
     def _append(self, y: np.ndarray, Pyy: np.ndarray, cross: np.ndarray, kind: str,
-                lm_id: int | None = None) -> int:
+                lm_id: int | tuple[str, int] | None = None) -> int | tuple[str, int]:
         n, s = self.size, len(y)
         P = np.empty((n + s, n + s))
         P[:n, :n] = self._P
@@ -750,7 +783,7 @@ class VslamEkf:
     def _angle_indices(self) -> np.ndarray:
         """State indices holding angles that wrap: ψ, ψ_c and every inverse-depth θ."""
         return np.array([3, 10] + [b.offset + 3 for b in self._blocks.values()
-                                   if b.kind == INVERSE_DEPTH], dtype=np.intp)
+                                   if b.kind in (INVERSE_DEPTH, BASE)], dtype=np.intp)
 
     def update_gps(self, p_enu: Sequence[float], R_white: np.ndarray,
                    lever_arm_body: Sequence[float] | None = None, roll: float | None = None,
@@ -817,7 +850,7 @@ class VslamEkf:
         self._x[3] = wrap_angle(self._x[3])
         self._x[10] = wrap_angle(self._x[10])
         for b in self._blocks.values():
-            if b.kind == INVERSE_DEPTH:
+            if b.kind in (INVERSE_DEPTH, BASE):
                 self._x[b.offset + 3] = wrap_angle(self._x[b.offset + 3])
 
     # --- stochastic cloning -----------------------------------------------------------------
@@ -851,6 +884,91 @@ class VslamEkf:
         return RelativeMotion(float(d), dpsi, cov)
 
     # --- submap support ---------------------------------------------------------------------
+    def add_base(self, base_id: int) -> None:
+        """Augment the state with the base ``B_k`` of local map ``base_id``: a stochastic clone
+        of ``r`` now (``P_Bx = P_rx``, ``P_BB = P_rr``) that stays in the state for the rest of
+        the run. The chain of eq. 22-24 is then part of the EKF: every later update that
+        moves a base (a loop closure) moves the maps stored relative to it, and the robot's,
+        the GPS bias's and every other base's cross-covariance with each base is kept exact."""
+        key = (BASE, int(base_id))
+        if key in self._blocks:
+            raise PipelineError(f"vslam ekf: base {base_id} is already in the state")
+        self._append(self._x[IR].copy(), self._P[IR, IR], self._P[IR, :], BASE, key)
+
+    def _base_frame(self, base_id: int) -> tuple[np.ndarray, float, np.ndarray]:
+        """``(state indices (4,), ψ_B, p_B)`` of a base."""
+        s = self.base_slice(base_id)
+        return np.arange(s.start, s.stop), float(self._x[s.start + 3]), self._x[s][:3].copy()
+
+    def remove_landmarks_local(self, ids: Iterable[int], base_id: int) -> RemovedLandmarks:
+        """Take landmarks out of the state, expressed in the frame of base ``B`` (eq. 24's
+        local map): ``m^B = Rz(ψ_B)ᵀ (m − p_B)``, their ``(3K, 3K)`` covariance
+        ``J Σ Jᵀ`` from the joint covariance ``Σ`` of ``[B, m_1 … m_K]`` with
+        ``∂m^B/∂p_B = −Rzᵀ``, ``∂m^B/∂ψ_B = −Rzᵀ E (m − p_B)``, ``∂m^B/∂m = Rzᵀ``.
+
+        What is dropped is the cross-covariance of ``m^B`` with the rest of the state (the
+        robot, the bias, the other bases), which is small where the map was built from poses
+        near its base: their common error is ``B``'s, and ``B`` stays in the state
+        (conditionally independent local maps, Piniés & Tardós 2008).
+        """
+        ids = [int(i) for i in ids]
+        if len(set(ids)) != len(ids):
+            raise PipelineError("vslam ekf remove_landmarks_local: an id is given twice")
+        bidx, psi, p = self._base_frame(base_id)
+        mean, cov = self.xyz_joint(ids, with_pose=False, lead=bidx)
+        K = len(ids)
+        m = mean[4:].reshape(K, 3)
+        c, s_ = math.cos(psi), math.sin(psi)
+        Rt = np.array([[c, s_, 0.0], [-s_, c, 0.0], [0.0, 0.0, 1.0]])  # Rz(ψ)ᵀ
+        local = (m - p) @ Rt.T
+        J = np.zeros((3 * K, 4 + 3 * K))
+        for k in range(K):
+            J[3 * k:3 * k + 3, :3] = -Rt
+            J[3 * k:3 * k + 3, 3] = -Rt @ _E @ (m[k] - p)
+            J[3 * k:3 * k + 3, 4 + 3 * k:7 + 3 * k] = Rt
+        self._drop(ids)
+        return RemovedLandmarks(np.array(ids, dtype=np.int64), local, _sym(J @ cov @ J.T))
+
+    def local_to_g(self, points_local: np.ndarray, base_id: int
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Points of a local map ``(K, 3)`` in G through base ``B``: ``m = p_B + Rz(ψ_B) m^B``,
+        with ``J_B = ∂m/∂B`` ``(K, 3, 4)`` and ``Rz(ψ_B)`` (``∂m/∂m^B``) for the covariances:
+        ``(m (K, 3), J_B, Rz)``."""
+        _, psi, p = self._base_frame(base_id)
+        L = np.asarray(points_local, float).reshape(-1, 3)
+        c, s_ = math.cos(psi), math.sin(psi)
+        Rz = np.array([[c, -s_, 0.0], [s_, c, 0.0], [0.0, 0.0, 1.0]])
+        J_B = np.zeros((len(L), 3, 4))
+        J_B[:, :, :3] = np.eye(3)
+        J_B[:, :, 3] = (L @ Rz.T) @ _E.T  # E Rz m^B
+        return p + L @ Rz.T, J_B, Rz
+
+    def stored_in_g(self, points_local: np.ndarray, cov_local: np.ndarray, base_id: int
+                    ) -> tuple[np.ndarray, np.ndarray]:
+        """Mean ``(K, 3)`` and joint covariance ``(3K, 3K)`` in G of a stored local map:
+        ``J_B P_BB J_Bᵀ + Rz C Rzᵀ`` (the base's uncertainty and the map's own)."""
+        pts, J_B, Rz = self.local_to_g(points_local, base_id)
+        K = len(pts)
+        s = self.base_slice(base_id)
+        JB = J_B.reshape(3 * K, 4)
+        RR = np.kron(np.eye(K), Rz)
+        C = _sym(_arr("cov_local", cov_local, (3 * K, 3 * K)))
+        return pts, _sym(JB @ self._P[s, s] @ JB.T + RR @ C @ RR.T)
+
+    def insert_landmarks_local(self, points_local: np.ndarray, cov_local: np.ndarray,
+                               base_id: int, ids: Sequence[int] | None = None) -> np.ndarray:
+        """Re-insert a local map's landmarks (eq. 26) as XYZ in G through its base ``B`` in the
+        state: ``m = p_B + Rz(ψ_B) m^B``, ``P_mx = J_B P_Bx``,
+        ``P_mm = J_B P_BB J_Bᵀ + Rz C Rzᵀ`` (:meth:`stored_in_g`). The correlation of the old
+        map with the robot through the chain of bases (and the GPS bias) is so part of the
+        update that follows: a re-observation corrects the robot relative to ``B``, not to a map
+        it takes as independent of itself. ``ids`` as :meth:`insert_landmarks`."""
+        pts, C = self.stored_in_g(points_local, cov_local, base_id)
+        _, J_B, _ = self.local_to_g(points_local, base_id)
+        s = self.base_slice(base_id)
+        cross = J_B.reshape(-1, 4) @ self._P[s, :]
+        return self.insert_landmarks(pts, C, ids=ids, cross=cross)
+
     def remove_landmarks(self, ids: Iterable[int]) -> RemovedLandmarks:
         """Take landmarks out of the state (marginalisation: the rest is unchanged).
 
@@ -861,6 +979,11 @@ class VslamEkf:
         if len(set(ids)) != len(ids):
             raise PipelineError("vslam ekf remove_landmarks: an id is given twice")
         mean, cov = self.xyz_joint(ids, with_pose=False)
+        self._drop(ids)
+        return RemovedLandmarks(np.array(ids, dtype=np.int64), mean.reshape(-1, 3), cov)
+
+    def _drop(self, ids: list[int]) -> None:
+        """Marginalise landmarks out (delete their rows and columns)."""
         drop = np.concatenate([np.arange(self.block(i).start, self.block(i).stop)
                                for i in ids]) if ids else np.zeros(0, int)
         keep = np.setdiff1d(np.arange(self.size), drop)
@@ -869,12 +992,12 @@ class VslamEkf:
         for i in ids:
             del self._blocks[i]
         self._reindex()
-        return RemovedLandmarks(np.array(ids, dtype=np.int64), mean.reshape(-1, 3), cov)
 
     def insert_landmarks(self, points: np.ndarray, cov: np.ndarray,
-                         ids: Sequence[int] | None = None) -> np.ndarray:
-        """Insert XYZ landmarks ``(K, 3)`` with joint covariance ``(3K, 3K)`` and zero
-        cross-covariance to the rest of the state.
+                         ids: Sequence[int] | None = None,
+                         cross: np.ndarray | None = None) -> np.ndarray:
+        """Insert XYZ landmarks ``(K, 3)`` with joint covariance ``(3K, 3K)`` and
+        cross-covariance ``cross`` ``(3K, n)`` to the rest of the state (default zero).
 
         Zero cross-covariance is an approximation: a stored submap was estimated from the same
         robot trajectory that led to the current pose, so its errors and the robot's (and the
@@ -887,6 +1010,8 @@ class VslamEkf:
         Args:
             ids: re-insert under these ids (landmarks removed earlier from this filter, so a
                 frontend keeps its descriptors); default: new ids.
+            cross: their cross-covariance with the current state
+                (:meth:`insert_landmarks_local` gives the one through a base).
 
         Returns:
             the ids ``(K,)``.
@@ -906,6 +1031,10 @@ class VslamEkf:
         P = np.zeros((n + 3 * K, n + 3 * K))
         P[:n, :n] = self._P
         P[n:, n:] = C
+        if cross is not None:
+            X = _arr("cross", cross, (3 * K, n))
+            P[n:, :n] = X
+            P[:n, n:] = X.T
         self._P = P
         self._x = np.concatenate([self._x, pts.ravel()])
         out = []

@@ -300,6 +300,7 @@ class VisualSlam:
         matches (eq. 21) fuse it into the current one and correct the robot."""
         assert self.ekf is not None
         ekf, maps, cfg = self.ekf, self.maps, self.cfg
+        maps.sync(ekf, landmarks=False)  # the bases as the EKF knows them now
         # eq. 25 over every map, the current one included: only when an older map's base is the
         # nearest has the robot come back to ground it mapped before
         j = maps.nearest(ekf.pose[:3], exclude=maps.loaded)
@@ -337,16 +338,21 @@ class VisualSlam:
         return rec.landmarks_matched
 
     def _predict_stored(self, sm: Submap) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Predicted pixels and ``S`` of a stored map's landmarks (not in the EKF): the robot's
-        covariance and each landmark's stored 3×3 block (no cross terms, as after eq. 26)."""
+        """Predicted pixels and ``S`` of a stored map's landmarks (not in the EKF), as the
+        update after eq. 26 will see them: a landmark is ``m = B ⊕ m^B``, so ``S`` holds the
+        joint covariance of the robot and the map's base (their correlation through the chain
+        and the GPS bias) and each landmark's own 3×3 block in the base frame."""
         assert self.ekf is not None
         ekf = self.ekf
-        uv, H_r, H_m, depth = observe_xyz(ekf.pose, sm.landmarks, self.camera, self._roll,
-                                          self._pitch)
-        K = len(sm.landmarks)
-        C = sm.landmark_cov.reshape(K, 3, K, 3)[np.arange(K), :, np.arange(K), :]
-        S = (H_r @ ekf.P_pose @ H_r.transpose(0, 2, 1) + H_m @ C @ H_m.transpose(0, 2, 1)
-             + self.cfg.sigma_px ** 2 * np.eye(2))
+        pts, J_B, Rz = ekf.local_to_g(sm.landmarks_local, sm.id)
+        uv, H_r, H_m, depth = observe_xyz(ekf.pose, pts, self.camera, self._roll, self._pitch)
+        K = len(pts)
+        C = sm.landmark_cov_local.reshape(K, 3, K, 3)[np.arange(K), :, np.arange(K), :]
+        H_rb = np.concatenate([H_r, H_m @ J_B], axis=2)  # (K, 2, 8) on [r, B]
+        ix = np.r_[0:4, np.arange(ekf.size)[ekf.base_slice(sm.id)]]
+        H_l = H_m @ Rz
+        S = (H_rb @ ekf.cov_block(ix) @ H_rb.transpose(0, 2, 1)
+             + H_l @ C @ H_l.transpose(0, 2, 1) + self.cfg.sigma_px ** 2 * np.eye(2))
         front = depth > ekf.min_depth_m
         vis = front & self.camera.inside(np.where(front[:, None], uv, -1.0))
         return uv, S, vis
@@ -427,6 +433,8 @@ class VisualSlam:
         there, else from the local map that stores it."""
         out = []
         ekf = self.ekf
+        if ekf is not None:
+            self.maps.sync(ekf)
         stored: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         for sm in self.maps.submaps:
             K = len(sm.landmark_ids)

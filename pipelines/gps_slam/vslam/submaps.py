@@ -13,18 +13,27 @@ Base-frame chain (eq. 22-24). ``T^i_{i−1}`` is base ``B_i`` expressed in ``B_{
 ``T^k_0 = T^1_0 T^2_1 … T^k_{k−1}`` (eq. 23), and the global map is the list of bases
 ``x^k`` in ``B_0`` (eq. 22, ``x^0 = 0``). ``T_G_B0`` takes them to G.
 
-Where the landmarks live. As §4.1 says ("features are represented ... in the local world
-coordinate system G"), every landmark is estimated in G, also while its submap is frozen; a
-submap stores its landmarks' XYZ means in G, their joint covariance, and its base. The paper's
-fusion (eq. 26) transforms ``M_j`` into the frame of ``M_i`` with the known relative transform
-``(T^i_0)⁻¹ T^j_0`` and fuses the two. With everything already in G that transform is applied
-implicitly: writing both maps in G is writing them in ``B_i`` up to the fixed, common rigid map
-``T_G_B0 T^i_0`` (:func:`to_base_frame` gives any map in ``B_i``). Fusing is then re-inserting
-``M_j``'s landmarks (with their stored covariance) into the EKF that holds the robot and
-``M_i``: the following feature updates, matching current observations against ``M_j``,
-correct the robot and ``M_i`` through the EKF's correlations — the map ``M_{i+j}``. The
-approximation is the one of :meth:`~pipelines.gps_slam.vslam.ekf.VslamEkf.insert_landmarks`
-(no cross-covariance between a frozen map and the rest: over-confident after the closure).
+Where the landmarks live. While its map is current, a landmark is estimated in G (§4.1:
+"features are represented ... in the local world coordinate system G"), with the full
+covariance of robot, bias, bases and map. The bases themselves are states of the EKF
+(:meth:`~pipelines.gps_slam.vslam.ekf.VslamEkf.add_base`: a clone of the robot pose at the key
+instant that is never removed), so the chain of eq. 22-24 and every base's correlation with
+the robot and the GPS bias are kept exactly. A frozen map stores its landmarks in the frame of
+its own base, ``m^B = Rz(ψ_B)ᵀ (m − p_B)``, with their joint covariance in that frame
+(:meth:`~pipelines.gps_slam.vslam.ekf.VslamEkf.remove_landmarks_local`): what the map knows
+of the place around its base, without the base's own error, which stays in the EKF. The
+paper's fusion (eq. 26) transforms ``M_j`` into the frame of ``M_i`` with the relative transform
+``(T^i_0)⁻¹ T^j_0`` and fuses the two; here ``M_j``'s landmarks re-enter the EKF through their
+base (``m = p_Bj + Rz(ψ_Bj) m^B``, cross-covariance ``J_B P_Bj·``,
+:meth:`~pipelines.gps_slam.vslam.ekf.VslamEkf.insert_landmarks_local`), and the feature updates
+that match current observations against them correct the robot, ``B_j``, ``M_i`` and the GPS
+bias through the EKF's correlations — the map ``M_{i+j}``. The one approximation is the
+dropped cross-covariance of a stored map's local coordinates with the rest of the state
+(conditionally independent local maps, Piniés & Tardós 2008): it is small when a map was built
+from poses near its base, and the robot's error that an old map shares with the robot now —
+the error of its base — is no longer counted twice. Each stored map also keeps its landmarks
+in G (``landmarks``, ``landmark_cov``: through its base, refreshed by
+:meth:`SubmapManager.sync`) for association and the outputs.
 
 Bookkeeping. Each landmark id belongs to the submap that first mapped it. While an older map
 is fused, its landmarks sit in the EKF; when a new map starts (or when another old map is
@@ -58,8 +67,10 @@ class Submap:
         parent: the previous map's id (None for M_0).
         start_ns, end_ns: key instant that started it, and the one that froze it (None: current).
         reason: ``"start"``, ``"th_plus"`` or ``"scene_cut"`` (why it was started).
-        landmark_ids: ``(K,)`` ids of its stored landmarks; ``landmarks`` ``(K, 3)`` XYZ in G;
-            ``landmark_cov`` ``(3K, 3K)`` their joint covariance.
+        landmark_ids: ``(K,)`` ids of its stored landmarks; ``landmarks_local`` ``(K, 3)``
+            XYZ in the frame of its base and ``landmark_cov_local`` ``(3K, 3K)`` their joint
+            covariance there; ``landmarks``, ``landmark_cov``: the same in G through the base's
+            estimate (its uncertainty included), as of the last :meth:`SubmapManager.sync`.
         feature_count: landmarks it held when last frozen.
     """
 
@@ -73,6 +84,8 @@ class Submap:
     landmark_ids: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
     landmarks: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     landmark_cov: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
+    landmarks_local: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    landmark_cov_local: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
     feature_count: int = 0
 
 
@@ -237,27 +250,43 @@ class SubmapManager:
             cur.feature_count = n_cur
             parent = cur.id
         sm = Submap(len(self.submaps), ekf.pose, ekf.P_pose, parent, int(t_ns), reason=reason)
+        ekf.add_base(sm.id)
         self.submaps.append(sm)
         return sm
 
     def _freeze(self, ekf: VslamEkf, ids: list[int]) -> None:
-        """Remove ``ids`` from the EKF and store each in its own submap (replacing what that
-        submap stored for its landmarks in the EKF)."""
+        """Remove ``ids`` from the EKF and store each in its own submap, in the frame of that
+        map's base (replacing what that submap stored for its landmarks in the EKF)."""
         if not ids:
             return
         cur = self.current.id
-        rem = ekf.remove_landmarks(ids)
-        owners = np.array([self._owner.get(int(i), cur) for i in rem.ids])
+        owners = np.array([self._owner.get(int(i), cur) for i in ids])
         for sid in np.unique(owners):
-            sel = np.flatnonzero(owners == sid)
-            idx3 = (3 * sel[:, None] + np.arange(3)).ravel()
             sm = self.submaps[int(sid)]
-            sm.landmark_ids = rem.ids[sel].copy()
-            sm.landmarks = rem.xyz[sel].copy()
-            sm.landmark_cov = rem.cov[np.ix_(idx3, idx3)].copy()
+            rem = ekf.remove_landmarks_local([ids[k] for k in np.flatnonzero(owners == sid)],
+                                             sm.id)
+            sm.landmark_ids = rem.ids.copy()
+            sm.landmarks_local, sm.landmark_cov_local = rem.xyz.copy(), rem.cov.copy()
+            self._refresh(ekf, sm)
             for i in sm.landmark_ids:
                 self._owner[int(i)] = sm.id
             self._loaded.discard(int(sid))
+
+    @staticmethod
+    def _refresh(ekf: VslamEkf, sm: Submap) -> None:
+        sm.base, sm.base_cov = ekf.base(sm.id), ekf.base_cov(sm.id)
+        if len(sm.landmark_ids):
+            sm.landmarks, sm.landmark_cov = ekf.stored_in_g(sm.landmarks_local,
+                                                            sm.landmark_cov_local, sm.id)
+
+    def sync(self, ekf: VslamEkf, landmarks: bool = True) -> None:
+        """Bring every map's base (and, with ``landmarks``, its stored landmarks in G) up to the
+        EKF's current estimate of its base."""
+        for sm in self.submaps:
+            if landmarks:
+                self._refresh(ekf, sm)
+            else:
+                sm.base, sm.base_cov = ekf.base(sm.id), ekf.base_cov(sm.id)
 
     def release(self, ekf: VslamEkf, submap_id: int) -> None:
         """Freeze a fused older map's landmarks back out of the EKF into it."""
@@ -290,8 +319,9 @@ class SubmapManager:
              release_others: bool = True) -> LoopClosure:
         """Close a loop with the older map ``submap_id`` (eq. 26).
 
-        Its stored landmarks go back into the EKF under their own ids (XYZ in G, stored
-        covariance, no cross-covariance); ``update(ids)``, if given, then runs the feature
+        Its stored landmarks go back into the EKF under their own ids, as XYZ in G through its
+        base (:meth:`~pipelines.gps_slam.vslam.ekf.VslamEkf.insert_landmarks_local`: the
+        base's cross-covariance with the robot kept); ``update(ids)``, if given, then runs the feature
         update(s) against them and returns how many observations it accepted. The record
         holds the robot's ``(Δx, Δy, Δψ)`` across that update. With ``release_others``, other
         older maps fused before are frozen back out first.
@@ -307,7 +337,8 @@ class SubmapManager:
                 self.release(ekf, other)
         sm = self.submaps[sid]
         before = ekf.pose
-        ids = ekf.insert_landmarks(sm.landmarks, sm.landmark_cov, ids=sm.landmark_ids)
+        ids = ekf.insert_landmarks_local(sm.landmarks_local, sm.landmark_cov_local, sid,
+                                         ids=sm.landmark_ids)
         self._loaded.add(sid)
         matched = int(update(ids)) if update is not None else 0
         after = ekf.pose

@@ -136,17 +136,33 @@ def test_start_new_freezes_the_current_maps_landmarks_into_it() -> None:
     assert mgr.key_instant(f) == "th_plus" and mgr.feature_count(f) >= 12
     ids = list(f.ids)
     mean, cov = f.xyz_joint(ids, with_pose=False)
+    b0 = np.arange(f.size)[f.base_slice(0)]
+    joint_mean, joint_cov = f.xyz_joint(ids, lead=b0)  # [B_0, m_1 … m_K] in G
     pose, P_pose = f.pose, f.P_pose
     t_ns = int(k * sc.dt * 1e9)
     second = mgr.start_new(f, t_ns, "th_plus")
-    assert f.ids == () and f.size == 11
+    assert f.ids == () and f.size == 11 + 4 * 2 and f.base_ids == (0, 1)  # the bases stay
     assert first.end_ns == t_ns and first.feature_count == len(ids)
     np.testing.assert_array_equal(first.landmark_ids, ids)
     np.testing.assert_allclose(first.landmarks.ravel(), mean)
-    np.testing.assert_allclose(first.landmark_cov, cov)
+    # stored in B_0's frame: the mean is to_base_frame's, the covariance that of m^B = B ⊖ m
+    # over samples of the joint Gaussian of [B_0, m] (a Monte Carlo of the nonlinear map)
+    local, _ = SM.to_base_frame(mean.reshape(-1, 3), cov, f.base(0))
+    np.testing.assert_allclose(first.landmarks_local, local, atol=1e-9)
+    rng = np.random.default_rng(3)
+    draws = rng.multivariate_normal(joint_mean, joint_cov, size=4000, method="eigh")
+    mc = np.array([SM.to_base_frame(d[4:].reshape(-1, 3), np.zeros((3 * len(ids),) * 2),
+                                    d[:4])[0].ravel() for d in draws])
+    C_mc, C = np.cov(mc.T), first.landmark_cov_local
+    sd = np.sqrt(np.diag(C))
+    np.testing.assert_allclose(np.sqrt(np.diag(C_mc)) / sd, 1.0, atol=0.08)
+    assert np.max(np.abs(C_mc - C) / np.outer(sd, sd)) < 0.08  # correlations within MC error
+    # the base's own error is not in the local map: it is smaller than the G marginal
+    assert np.trace(C) < np.trace(cov)
     assert second.id == 1 and second.parent == 0 and second.start_ns == t_ns
     np.testing.assert_array_equal(second.base, pose)
     np.testing.assert_array_equal(second.base_cov, P_pose)
+    np.testing.assert_array_equal(f.base(1), pose)
     assert mgr.owner(ids[0]) == 0 and mgr.feature_count(f) == 0
     # the chain of the manager: B_1 in B_0
     np.testing.assert_allclose(mgr.bases_in_b0()[1], SM.base_from_matrix(mgr.chain()[1]))
@@ -168,12 +184,31 @@ def test_fuse_reinserts_under_the_same_ids_and_release_freezes_them_back() -> No
     with pytest.raises(PipelineError, match="cannot fuse"):
         mgr.fuse(f, 1, 12)
     n = f.size
+    mgr.sync(f)
     rec = mgr.fuse(f, 0, 12)
     assert rec.current == 1 and rec.matched == 0 and rec.landmarks_matched == 0
     np.testing.assert_allclose(rec.correction, 0.0)
     assert mgr.loaded == {0} and f.ids == tuple(own) + tuple(old.landmark_ids)
     np.testing.assert_allclose(f.landmarks_xyz(old.landmark_ids), old.landmarks)
-    np.testing.assert_array_equal(f.P[n:, :n], 0.0)  # no cross-covariance (see insert_landmarks)
+    # re-inserted through B_0 (eq. 26): taken back to B_0's frame, the joint covariance gives
+    # the stored local map again, and the landmarks share the base's correlation with the robot
+    b0 = np.arange(n)[f.base_slice(0)]
+    K = len(old.landmark_ids)
+    jm, jc = f.xyz_joint(old.landmark_ids, lead=b0)
+    psi, p0 = jm[3], jm[:3]
+    c, s_ = math.cos(psi), math.sin(psi)
+    Rt = np.array([[c, s_, 0.0], [-s_, c, 0.0], [0.0, 0.0, 1.0]])
+    E = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 0.0]])
+    J = np.zeros((3 * K, 4 + 3 * K))
+    for k in range(K):
+        m = jm[4 + 3 * k:7 + 3 * k]
+        J[3 * k:3 * k + 3, :3], J[3 * k:3 * k + 3, 3] = -Rt, -Rt @ E @ (m - p0)
+        J[3 * k:3 * k + 3, 4 + 3 * k:7 + 3 * k] = Rt
+    np.testing.assert_allclose(J @ jc @ J.T, old.landmark_cov_local, atol=1e-12)
+    P = f.P
+    cross = P[n:, :4]
+    J_B = np.c_[np.eye(3), E @ (jm[4:7] - p0)]  # ∂m/∂B_0 of the first landmark
+    np.testing.assert_allclose(cross[:3], J_B @ P[b0, :4], atol=1e-12)
     assert mgr.feature_count(f) == len(own)  # the fused landmarks are not the current map's
     with pytest.raises(PipelineError, match="already fused"):
         mgr.fuse(f, 0, 12)
@@ -187,19 +222,25 @@ def test_fuse_reinserts_under_the_same_ids_and_release_freezes_them_back() -> No
     assert not set(old_ids) & set(f.ids) and f.ids == tuple(mgr.current_ids(f))
     np.testing.assert_array_equal(old.landmark_ids, old_ids)
     np.testing.assert_allclose(old.landmarks.ravel(), mean)
-    np.testing.assert_allclose(old.landmark_cov, cov)
+    local, _ = SM.to_base_frame(mean.reshape(-1, 3), cov, f.base(0))
+    np.testing.assert_allclose(old.landmarks_local, local, atol=1e-9)
     assert mgr.nearest(f.pose) in (0, 1) and mgr.nearest(f.pose, exclude={0, 1}) is None
 
 
 # --- 4. loop closure ------------------------------------------------------------------------------
-def _loop_run(seed: int, close: bool) -> dict:
+def _loop_run(seed: int, close: bool, start_sigma: tuple[float, ...] | None = None) -> dict:
     """1.2 laps of the loop with noisy inputs and pixels, local maps of Th⁺ = 20 features;
     with ``close``, the first map whose base is within 5 m and which was frozen more than 20 s
-    ago is fused (eq. 25-26)."""
+    ago is fused (eq. 25-26). ``start_sigma``: the start pose's std ``(x, y, z, ψ)``, the start
+    drawn from it (else exact)."""
     sc = make_scene(SceneConfig(board_grid=(2, 1), dt_s=0.2, laps=1.2))
     sv, sw, spx = 0.1, 0.02, 0.5
     r_in, r_fe = np.random.default_rng([seed, 0]), np.random.default_rng([seed, 1])
-    f = VslamEkf(sc.camera, sc.poses[0], np.eye(4) * 1e-8, BIAS_SIGMA, BIAS_TAU,
+    P0, r0 = np.eye(4) * 1e-8, sc.poses[0]
+    if start_sigma is not None:
+        P0 = np.diag(np.square(start_sigma))
+        r0 = r0 + np.asarray(start_sigma) * np.random.default_rng([seed, 2]).standard_normal(4)
+    f = VslamEkf(sc.camera, r0, P0, BIAS_SIGMA, BIAS_TAU,
                  model_noise_psd=(0.0, 0.0, 0.0, 0.0), sigma_px=spx)
     fe = OracleFrontend(sc, r_fe, sigma_px=spx, rho_sigma_rel=0.3, iterations=3)
     mgr = SubmapManager(th_plus=20, th_minus=6)
@@ -235,7 +276,9 @@ def _loop_run(seed: int, close: bool) -> dict:
     err = mean - np.concatenate([sc.poses[-1], fe.truth(fused).ravel()])
     err[3] = wrap_angle(err[3])
     return {"errs": np.array(errs), "k_close": k_close, "rec": rec, "mgr": mgr,
-            "nees": float(err @ np.linalg.solve(cov, err)), "dof": len(err)}
+            "nees": float(err @ np.linalg.solve(cov, err)), "dof": len(err),
+            "P_pose": f.P_pose, "pose_nees": float(err[:4] @ np.linalg.solve(cov[:4, :4],
+                                                                              err[:4]))}
 
 
 def test_loop_closure_fuses_the_old_map_and_leaves_one_consistent_map() -> None:
@@ -262,3 +305,29 @@ def test_loop_closure_fuses_the_old_map_and_leaves_one_consistent_map() -> None:
         dof += run["dof"]
     lo, hi = chi2.ppf([0.025, 0.975], dof) / dof
     assert lo <= nees / dof <= hi, (lo, nees / dof, hi)
+
+
+def test_loop_closure_does_not_learn_the_start_error_the_old_map_shares(monkeypatch) -> None:
+    """Start 0.5 m off (drawn from the start covariance). The first map inherits that offset,
+    and so does the robot, so closing the loop on it cannot make the robot's position more
+    certain than the start was: the bases in the state carry that correlation into the update
+    (eq. 26). Pooled over six seeds, the final pose's NEES lies in its χ² 95 % interval. As a
+    control, the same closure through landmarks re-inserted without their base's
+    cross-covariance "learns" the offset (σ 0.38 m; pooled NEES 9.5 on these seeds)."""
+    start = (0.5, 0.5, 0.1, 1e-4)
+    nees, n = 0.0, 6
+    for seed in range(n):
+        run = _loop_run(seed, close=True, start_sigma=start)
+        assert run["rec"] is not None and run["rec"].landmarks_matched >= 1
+        assert np.all(np.sqrt(np.diag(run["P_pose"]))[:2] >= 0.95 * 0.5)
+        nees += run["pose_nees"]
+    lo, hi = chi2.ppf([0.025, 0.975], 4 * n) / n
+    assert lo <= nees / n <= hi, (lo, nees / n, hi)
+
+    def without_cross(self, points_local, cov_local, base_id, ids=None):
+        pts, C = self.stored_in_g(points_local, cov_local, base_id)
+        return self.insert_landmarks(pts, C, ids=ids)
+
+    monkeypatch.setattr(VslamEkf, "insert_landmarks_local", without_cross)
+    run = _loop_run(0, close=True, start_sigma=start)
+    assert np.all(np.sqrt(np.diag(run["P_pose"]))[:2] < 0.8 * 0.5)
