@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Reproduce the gps-slam part-2 figures (EKF-I coupled with the visual EKF-SLAM, Berrabah et al. 2011).
 
-Three runs of ``scanloc run LOG --pipeline gps-slam --origin 50.8466,4.3528,60 --no-plots``, exactly
+Five runs of ``scanloc run LOG --pipeline gps-slam --origin 50.8466,4.3528,60 --no-plots``, exactly
 as a user would start them (a fresh ``scanloc`` process each):
 
 ``sample``
@@ -12,6 +12,10 @@ as a user would start them (a fresh ``scanloc`` process each):
     (``--set sensor_grade=mems``: MEMS IMU, skid-steer wheels with slip);
 ``sample_outage60``
     ``sample`` with ``--gps-outage 60:30``: the outage made 60–120 s long with the log's own.
+``sample_nogps``, ``mems_nogps``
+    the same logs with ``--set gnss=none``: no GPS at all (the camera, the IMU and the wheels),
+    started at the truth's first pose (``initial_enu_m``, ``initial_yaw_deg``, from the GPS run's
+    ``ground_truth.tum``), so they are scored in the truth's frame like the others.
 
 Each solution of each run (GPS alone, EKF-I, EKF-I coupled, fused) is scored against the run's
 ``ground_truth.tum``: horizontal RMS; through each outage the growth of the horizontal error (at the
@@ -77,6 +81,8 @@ class Run:
     extra: tuple[str, ...]
     outages: tuple[tuple[float, float], ...]  # (start s, duration s) from the log's start
     what: str
+    # gnss=none: the run that gives the truth's first pose (initial_enu_m, initial_yaw_deg)
+    start_from: str | None = None
 
 
 RUNS = (
@@ -84,7 +90,24 @@ RUNS = (
     Run("mems", "mems", (), ((90.0, 30.0),), "sensor_grade=mems, default"),
     Run("sample_outage60", "sample", ("--gps-outage", "60:30"), ((60.0, 60.0),),
         "sample log, --gps-outage 60:30 (60–120 s)"),
+    Run("sample_nogps", "sample", ("--set", "gnss=none"), (),
+        "sample log, no GPS at all (gnss=none), started at the truth's first pose", "sample"),
+    Run("mems_nogps", "mems", ("--set", "gnss=none"), (),
+        "mems log, no GPS at all (gnss=none), started at the truth's first pose", "mems"),
 )
+
+
+def start_args(work: Path, run_name: str) -> tuple[str, ...]:
+    """``--set initial_enu_m=… --set initial_yaw_deg=…`` at the first pose of the truth the run
+    ``run_name`` wrote (a GPS-free run starts where the robot is; here the truth says where)."""
+    from formats.tum import read_tum
+
+    gt = read_tum(work / "runs" / run_name / "ground_truth.tum", frame_id="enu")
+    x, y, z, w = gt.quat_xyzw[0]
+    yaw = math.degrees(math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
+    p = gt.xyz[0]
+    return ("--set", f"initial_enu_m=[{p[0]:.4f},{p[1]:.4f},{p[2]:.4f}]",
+            "--set", f"initial_yaw_deg={yaw:.4f}")
 
 
 # --- running -----------------------------------------------------------------------------------
@@ -296,7 +319,8 @@ def _eval_metrics(ev: dict[str, Any], name: str) -> dict[str, Any]:
 def experiment(run: Run, log: Path, truth_json: Path, work: Path, reuse: bool) -> dict[str, Any]:
     out = work / "runs" / run.name
     out.parent.mkdir(parents=True, exist_ok=True)
-    info = run_cli(log, out, run.extra, reuse)
+    extra = run.extra + (start_args(work, run.start_from) if run.start_from else ())
+    info = run_cli(log, out, extra, reuse)
     from formats.tum import read_tum
 
     manifest = json.loads((out / "manifest.json").read_text())
@@ -314,10 +338,11 @@ def experiment(run: Run, log: Path, truth_json: Path, work: Path, reuse: bool) -
             "gps_outages_s": manifest.get("gps_outages_s"), "vslam": manifest.get("vslam"),
             "outages": [list(w) for w in run.outages], "lap_boundary_s": lap_s,
             "solutions": sols, "loop_closures": loop_closures(out),
-            "landmark_map": landmark_map(out, truth_json), "targets": targets(sols)}
+            "landmark_map": landmark_map(out, truth_json),
+            "targets": targets(sols, loop_closures(out)["count"])}
 
 
-def targets(sols: dict[str, Any]) -> dict[str, Any]:
+def targets(sols: dict[str, Any], loops: int | None = None) -> dict[str, Any]:
     """The issue's targets, each ``{"pass", "value"}`` (``pass`` None when not computable)."""
     f, e = sols.get("fused"), sols.get("ekfi")
     out: dict[str, Any] = {}
@@ -337,6 +362,8 @@ def targets(sols: dict[str, Any]) -> dict[str, Any]:
                                       "lap1": l1["horizontal_rms_m"], "lap2": l2["horizontal_rms_m"]}
         out["lap2_2sigma_below_lap1"] = {"pass": l2["mean_2sigma_m"] < l1["mean_2sigma_m"],
                                          "lap1": l1["mean_2sigma_m"], "lap2": l2["mean_2sigma_m"]}
+    if loops is not None:
+        out["loop_closed"] = {"pass": loops >= 1, "count": loops}
     ev = f["eval"]
     if ev.get("anees_pos") is not None and ev.get("anees_pos_lo_corr") is not None:
         out["fused_anees_inside"] = {
@@ -363,7 +390,8 @@ def table_solutions(results: list[dict[str, Any]]) -> str:
                 continue
             w = s["outages"][0] if s["outages"] else None
             win = "{:g}–{:g} s".format(*(res["outages"][0][0],
-                                          res["outages"][0][0] + res["outages"][0][1]))
+                                          res["outages"][0][0] + res["outages"][0][1])) \
+                if res["outages"] else "no GPS"
             l1, l2 = s["laps"]
             ev = s["eval"]
             anees = "—"
@@ -402,7 +430,8 @@ TARGETS = (("outage_growth_half", "fused growth ≤ ½ EKF-I's through the outag
            ("rms_below_ekfi", "fused horizontal RMS < EKF-I's"),
            ("lap2_rms_below_lap1", "fused lap-2 RMS < lap 1's"),
            ("lap2_2sigma_below_lap1", "fused lap-2 mean 2σ < lap 1's"),
-           ("fused_anees_inside", "fused position ANEES inside its correlated 95 % interval"))
+           ("fused_anees_inside", "fused position ANEES inside its correlated 95 % interval"),
+           ("loop_closed", "the loop is closed (loop closures ≥ 1)"))
 
 
 def _target_cell(t: dict[str, Any] | None) -> str:
@@ -410,6 +439,8 @@ def _target_cell(t: dict[str, Any] | None) -> str:
         return "—"
     if "interval" in t:
         text = f"{t['anees']:.2f} in [{t['interval'][0]:.2f}, {t['interval'][1]:.2f}]"
+    elif "count" in t:
+        text = f"{t['count']} closures"
     elif "fused" in t:
         text = f"fused {t['fused']:.2f}, EKF-I {t['ekfi']:.2f}"
     else:
@@ -419,7 +450,7 @@ def _target_cell(t: dict[str, Any] | None) -> str:
 
 def table_targets(results: list[dict[str, Any]]) -> str:
     head = " | ".join(f"{r['name']} ({r['outages'][0][0]:g}–{sum(r['outages'][0]):g} s outage)"
-                      for r in results)
+                      if r["outages"] else f"{r['name']} (no GPS)" for r in results)
     lines = [f"| target | {head} |", "|---|" + "---|" * len(results)]
     for key, label in TARGETS:
         lines.append(f"| {label} | "

@@ -18,7 +18,7 @@ from pipelines.gps_slam.config import InsConfig
 from pipelines.gps_slam.vslam.config import VslamConfig
 
 ODOMETRY_SOURCES = ("auto", "wheel_encoders", "odom", "none")
-GNSS_MEASUREMENTS = ("auto", "fix", "pseudorange")
+GNSS_MEASUREMENTS = ("auto", "fix", "pseudorange", "none")
 
 
 @dataclass(frozen=True)
@@ -36,7 +36,12 @@ class GpsSlamRunConfig:
             the fixes' positions) or ``pseudorange`` (tight coupling: each satellite's
             pseudo-range with the receiver clock bias and drift in the state, Berrabah et al.
             2011 eq. 5–6). With pseudo-ranges the fixes are still written as
-            ``trajectory_gps.tum`` but not fused (the same measurements twice).
+            ``trajectory_gps.tum`` but not fused (the same measurements twice). ``none``: no GPS
+            at all, also when the log has it (a GPS-denied run on the IMU, the odometry and,
+            with a camera, the visual SLAM): the run starts at ``initial_enu_m`` in the frame
+            tangent at ``--origin`` (required then) at the first IMU sample, heading
+            ``initial_yaw_deg``, else the IMU's orientation, else east (noted). A log without GPS
+            needs it said: ``auto`` stops with a message.
         outage_satellites: with pseudo-ranges, how many satellites of each raw epoch a
             ``--gps-outage`` window keeps (the first ones listed) instead of dropping the epoch:
             a partial outage (street canyon, foliage) in which a receiver has no fix but the
@@ -56,6 +61,8 @@ class GpsSlamRunConfig:
         output_rate_hz: rate of the written trajectory (the filter runs at the IMU rate).
         initial_yaw_deg: initial heading, degrees counter-clockwise from east; ``None``: from
             the IMU's orientation when it has one, else from the first metres of GPS motion.
+        initial_enu_m: with ``gnss=none``, the start's position (east, north, up, m) in the
+            frame tangent at ``--origin`` (default its origin); with GPS the first fix places it.
         start_wait_s: how long (message time) the run may wait for what it needs to start (a
             fix, then a heading); beyond it the run stops with a message saying what is missing.
     """
@@ -73,6 +80,7 @@ class GpsSlamRunConfig:
     imu_xyz_rpy: tuple[float, float, float, float, float, float] | None = None
     output_rate_hz: float = 10.0
     initial_yaw_deg: float | None = None
+    initial_enu_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
     start_wait_s: float = 60.0
 
     def __post_init__(self) -> None:
@@ -90,6 +98,7 @@ class GpsSlamRunConfig:
             "imu_xyz_rpy": optional(vector(6)),
             "output_rate_hz": number(gt=0, le=1000),
             "initial_yaw_deg": optional(number(ge=-360, le=360)),
+            "initial_enu_m": vector(3),
             "start_wait_s": number(gt=0, le=3600),
         })
         if self.imu_extrinsic == "config" and self.imu_xyz_rpy is None:

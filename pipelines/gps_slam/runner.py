@@ -42,12 +42,12 @@ from typing import Any
 import numpy as np
 
 from formats import records as r
-from formats.errors import DataError, PipelineError, TopicError
+from formats.errors import DataError, PipelineError, TopicError, UsageError
 from pipelines import lie
 from pipelines.common.frames import FrameTree
 from pipelines.common.rows import Columns, RowsFactory
 from pipelines.common.startup import StartHold
-from pipelines.common.wheels import MAX_RATE_RADPS, MAX_SPEED_MPS, WheelEncoders
+from pipelines.common.wheels import MAX_RATE_RADPS, MAX_SPEED_MPS, WheelEncoders, wheel_twist
 from pipelines.geodesy import LocalTangentPlane, ecef_to_geodetic, normal_gravity_ms2
 from pipelines.gps_slam import gnss, pseudorange
 from pipelines.gps_slam.config import chi2_ppf
@@ -75,6 +75,9 @@ FIX_COLUMNS: dict[str, tuple[tuple[int, ...], type]] = {
 UNKNOWN_ROTATION_VAR = math.pi ** 2  # a fix says nothing about the attitude: 1σ = 180°
 MAX_SPECIFIC_FORCE_MPS2 = 400.0  # about 40 g: beyond any IMU's range
 MAX_START_TILT_DEG = 30.0  # a wheeled robot starts near level: more is a rotated, untransformed IMU
+# gnss=none: the start defines the frame, so its position (and an assumed heading) are exact; a
+# tiny variance (1 mm², 1 mrad²) keeps the NEES defined
+NO_GPS_START_VAR_M2 = 1e-6
 
 
 def check_input(role: str, record: Any) -> None:
@@ -93,8 +96,15 @@ def check_input(role: str, record: Any) -> None:
 
 
 def choose_gnss(cfg: GpsSlamRunConfig, available: Mapping[str, str]) -> str:
-    """``fix`` or ``pseudorange`` (config ``gnss``; ``auto``: pseudo-ranges when the log has them)."""
+    """``fix``, ``pseudorange`` or ``none`` (config ``gnss``; ``auto``: pseudo-ranges when the log
+    has them, else the fixes; a log with neither needs ``gnss=none`` said explicitly)."""
     need = {"fix": "gps", "pseudorange": "gnss_raw"}
+    if cfg.gnss == "none":
+        return "none"
+    if cfg.gnss == "auto" and not any(k in available for k in need.values()):
+        raise TopicError("no gps topic: need sensor_msgs/NavSatFix fixes or raw GNSS epochs "
+                         "(scanloc_msgs/GnssEpoch); use --topic gps=/name, or --set gnss=none "
+                         "for a run without GPS (--origin is then where the robot starts)")
     if cfg.gnss != "auto":
         if need[cfg.gnss] not in available:
             what = "NavSatFix fixes" if cfg.gnss == "fix" else "raw GNSS epochs (role gnss_raw)"
@@ -136,7 +146,8 @@ class GpsSlamRun:
         self.odometry_source = choose_odometry(cfg, roles)
         self.gnss_mode = choose_gnss(cfg, roles)
         self.use_imu = cfg.use_imu and "imu" in roles
-        self.roles_read = tuple(k for k in roles if k == "gps" or (k == "imu" and self.use_imu)
+        self.roles_read = tuple(k for k in roles if (k == "gps" and self.gnss_mode != "none")
+                                or (k == "imu" and self.use_imu)
                                 or (k == "gnss_raw" and self.gnss_mode == "pseudorange")
                                 or k == self.odometry_source)
         self._has_fixes = "gps" in roles
@@ -240,7 +251,8 @@ class GpsSlamRun:
             # only a fix, an IMU orientation or a full hold can change whether the run starts
             # (re-scanning the hold on every IMU sample made the start quadratic)
             if role in ("gps", "gnss_raw") or self.hold.full() or (
-                    role == "imu" and record.orientation_cov[0, 0] >= 0):
+                    role == "imu" and record.orientation_cov[0, 0] >= 0) or (
+                    self.gnss_mode == "none" and role in ("imu", self.odometry_source)):
                 self._try_start()
             return True
         return self._dispatch(role, t_ns, record)
@@ -265,6 +277,9 @@ class GpsSlamRun:
 
     # --- start --------------------------------------------------------------------------------
     def _try_start(self, final: bool = False) -> None:
+        if self.gnss_mode == "none":
+            self._try_start_without_gps(final)
+            return
         items = self.hold.items()
         first = None
         # tightly coupled, the start is an epoch's solution (its clock bias comes with it)
@@ -290,6 +305,67 @@ class GpsSlamRun:
                     f"{self.cfg.ins.heading_min_travel_m:g} m; set --set initial_yaw_deg=DEG")
             return
         self._start(items, k0, fix0, yaw)
+
+    def _try_start_without_gps(self, final: bool) -> None:
+        """``gnss=none``: start at the first IMU (else odometry) sample, at ``initial_enu_m`` in
+        the frame tangent at ``--origin``, once the IMU's ``align_window_s`` is held (roll, pitch, gyro bias);
+        heading from ``initial_yaw_deg``, else the IMU orientation, else 0 (east), noted. The
+        frame is the start's: its position (and an assumed heading) are exact by definition."""
+        items = self.hold.items()
+        k0 = next((k for k, (role, _, _) in enumerate(items) if role == "imu" or
+                   (role == self.odometry_source and not self.use_imu)), None)
+        if k0 is None:
+            if final and items:
+                raise PipelineError("gps-slam: gnss=none and no IMU or odometry sample to start "
+                                    "from")
+            return
+        t0 = items[k0][1]
+        if self.use_imu and not final and not self.hold.full() and                 items[-1][1] < t0 + int(self.cfg.ins.align_window_s * 1e9):
+            return  # the alignment window is not held yet
+        yaw, yaw_known = 0.0, True
+        if self.cfg.initial_yaw_deg is not None:
+            yaw = math.radians(self.cfg.initial_yaw_deg)
+        else:
+            imu_yaw = self._imu_orientation_yaw(items)
+            if imu_yaw is not None:
+                yaw, yaw_known = imu_yaw, False
+            else:
+                self.notes.append("no GPS and no heading: the run starts heading east (yaw 0); "
+                                  "set --set initial_yaw_deg=DEG to place it")
+        P0 = initial_covariance(self.cfg.ins)
+        P0[0:3, 0:3] = np.eye(3) * NO_GPS_START_VAR_M2
+        if yaw_known:  # assumed or given: the frame's own heading
+            P0[8, 8] = NO_GPS_START_VAR_M2
+        self.notes.append("no GPS (gnss=none): dead reckoning from the start at initial_enu_m "
+                          f"{list(self.cfg.initial_enu_m)} in the frame tangent at --origin")
+        self._start_filter(items, k0, t0, np.asarray(self.cfg.initial_enu_m, float), P0, yaw)
+        self._finish_start(items, k0)
+
+    def _odometry_yaw_rate(self, items: list, t_from: int, t_to: int) -> float | None:
+        """Mean yaw rate (rad/s) of the held odometry over ``[t_from, t_to]``: the counts
+        turned from the first to the last encoder sample, or the mean Odometry twist."""
+        odo = [(t, rec) for role, t, rec in items
+               if role == self.odometry_source and t_from <= t <= t_to]
+        if len(odo) < 2:
+            return None
+        if self.odometry_source == "odom":
+            return float(np.mean([rec.angular[2] for _, rec in odo]))
+        wheels = WheelEncoders(self.cfg.kappa1_counts_per_m, self.cfg.kappa2_track_m)
+        c0, c1 = wheels.counts(odo[0][1]), wheels.counts(odo[-1][1])
+        dt = (odo[-1][0] - odo[0][0]) * 1e-9
+        if c0 is None or c1 is None or dt <= 0:
+            return None
+        return wheel_twist(c1[0] - c0[0], c1[1] - c0[1], dt, self.cfg.kappa1_counts_per_m,
+                           self.cfg.kappa2_track_m)[1]
+
+    def _imu_orientation_yaw(self, items: list) -> float | None:
+        for role, _, rec in items:
+            if role == "imu" and rec.orientation_cov[0, 0] >= 0 and np.any(rec.quat_xyzw):
+                R = lie.quat_to_matrix(np.asarray(rec.quat_xyzw)) @ self._imu_extrinsic(
+                    rec.header.frame_id).T
+                self.notes.append("initial heading from the IMU orientation")
+                return math.atan2(R[1, 0], R[0, 0])
+        return None
 
     def _position_peek(self, role: str, t_ns: int, record: Any) -> gnss.Fix | None:
         """A start position from a fix or (tight coupling) an epoch's single-point solution."""
@@ -355,12 +431,9 @@ class GpsSlamRun:
     def _initial_yaw(self, items: list, k0: int, fix0: gnss.Fix, final: bool) -> float | None:
         if self.cfg.initial_yaw_deg is not None:
             return math.radians(self.cfg.initial_yaw_deg)
-        for role, _, rec in items:
-            if role == "imu" and rec.orientation_cov[0, 0] >= 0 and np.any(rec.quat_xyzw):
-                R = lie.quat_to_matrix(np.asarray(rec.quat_xyzw)) @ self._imu_extrinsic(
-                    rec.header.frame_id).T
-                self.notes.append("initial heading from the IMU orientation")
-                return math.atan2(R[1, 0], R[0, 0])
+        yaw = self._imu_orientation_yaw(items)
+        if yaw is not None:
+            return yaw
         need = self.cfg.ins.heading_min_travel_m
         for role, t, rec in items[k0 + 1:]:
             if role != items[k0][0]:  # the same source as the start position
@@ -378,15 +451,39 @@ class GpsSlamRun:
         return None
 
     def _start(self, items: list, k0: int, fix0: gnss.Fix, yaw: float) -> None:
-        cfg = self.cfg
         if self.ltp is None:  # the frame is tangent at the first valid position
             assert self._peek_ltp is not None  # fix0 was placed in it
             self.ltp = self._peek_ltp
             self.origin = (self.ltp.lat0_deg, self.ltp.lon0_deg, self.ltp.alt0_m)
             self.notes.append(f"local ENU frame tangent at the first valid position {list(self.origin)} "
                               "(lat, lon deg, height m)")
+        lever = self._gps_lever(items[k0][2].header.frame_id)
+        tight = self.gnss_mode == "pseudorange"
+        P0 = self._initial_P(fix0)
+        clock = None
+        if tight:
+            b_clk, d_clk, P0 = self._initial_clock(items, fix0, P0)
+            clock = (b_clk, d_clk)
+        self._start_filter(items, k0, fix0.t_ns, fix0.enu, P0, yaw, lever, clock,
+                           lat_alt=(fix0.lat_deg, fix0.height_m))
+        from_epoch = items[k0][0] == "gnss_raw"
+        self.counts["gnss_epochs_used" if from_epoch else "fixes_used"] += 1
+        if not from_epoch or not self._has_fixes:
+            self._record_fix(fix0)
+        self._finish_start(items, k0)
+
+    def _start_filter(self, items: list, k0: int, t0_ns: int, p_ant: np.ndarray, P0: np.ndarray,
+                      yaw: float, lever: np.ndarray | None = None,
+                      clock: tuple[float, float] | None = None,
+                      lat_alt: tuple[float, float] = (0.0, 0.0)) -> None:
+        """The filter at ``t0_ns``: the antenna (or, without GPS, the body origin) at ``p_ant``, roll,
+        pitch and gyro bias from the IMU's first ``align_window_s``, heading ``yaw``."""
+        cfg = self.cfg
+        if self.ltp is None:
+            raise PipelineError("gps-slam: gnss=none needs --origin LAT,LON,ALT (where the "
+                                "robot starts)")
         imu = [(t, rec) for role, t, rec in items if role == "imu" and self.use_imu
-               and t <= fix0.t_ns + int(cfg.ins.align_window_s * 1e9)]
+               and t <= t0_ns + int(cfg.ins.align_window_s * 1e9)]
         roll = pitch = 0.0
         b_g = np.zeros(3)
         if imu:
@@ -394,6 +491,13 @@ class GpsSlamRun:
             f = np.array([R_bi @ np.asarray(rec.linear_acceleration) for _, rec in imu])
             w = np.array([R_bi @ np.asarray(rec.angular_velocity) for _, rec in imu])
             roll, pitch, b_g = align_stationary(f, w)
+            if self.gnss_mode == "none":
+                # nothing will observe the yaw-rate bias later, and a robot that is already
+                # turning in the window would leave its rate in it: the odometry's yaw rate
+                # over the window is taken out (the x/y rates are small on wheels)
+                w_odo = self._odometry_yaw_rate(items, imu[0][0], imu[-1][0])
+                if w_odo is not None:
+                    b_g = np.array([b_g[0], b_g[1], b_g[2] - w_odo])
             g_dir = np.mean(f, axis=0)  # at rest the specific force points up the body z axis
             tilt = math.degrees(math.acos(float(np.clip(g_dir[2] / np.linalg.norm(g_dir), -1, 1))))
             if self._imu_assumed_aligned and tilt > MAX_START_TILT_DEG:
@@ -403,22 +507,19 @@ class GpsSlamRun:
                     "probably mounted rotated; publish its transform on /tf_static or set imu_xyz_rpy")
         R0 = (lie.so3_exp(np.array([0.0, 0.0, yaw])) @ lie.so3_exp(np.array([0.0, pitch, 0.0]))
               @ lie.so3_exp(np.array([roll, 0.0, 0.0])))
-        lever = self._gps_lever(items[k0][2].header.frame_id)
-        state = InsState(t_ns=fix0.t_ns, p_enu=fix0.enu - R0 @ lever, v_enu=np.zeros(3),
+        if lever is None:  # no antenna (gnss=none): p_ant is the body origin's position
+            lever = -self._l_imu
+        state = InsState(t_ns=t0_ns, p_enu=p_ant - R0 @ lever, v_enu=np.zeros(3),
                          R_enu_body=R0, b_g=np.asarray(b_g, dtype=np.float64), b_a=np.zeros(3),
                          b_gps=np.zeros(3))
-        lat, _, alt = self.origin if self.origin is not None else (fix0.lat_deg, 0.0, fix0.height_m)
-        tight = self.gnss_mode == "pseudorange"
-        P0 = self._initial_P(fix0)
-        if tight:
-            state.b_clk, state.d_clk, P0 = self._initial_clock(items, fix0, P0)
-        self.ins = ErrorStateIns(cfg.ins, state, P0, clock=tight,
+        if clock is not None:
+            state.b_clk, state.d_clk = clock
+        lat, _, alt = self.origin if self.origin is not None else (lat_alt[0], 0.0, lat_alt[1])
+        self.ins = ErrorStateIns(cfg.ins, state, P0, clock=clock is not None,
                                  gravity_ms2=float(normal_gravity_ms2(lat, alt)))
-        from_epoch = items[k0][0] == "gnss_raw"
-        self.counts["gnss_epochs_used" if from_epoch else "fixes_used"] += 1
-        if not from_epoch or not self._has_fixes:
-            self._record_fix(fix0)
-        self._next_out_ns = fix0.t_ns
+        self._next_out_ns = t0_ns
+
+    def _finish_start(self, items: list, k0: int) -> None:
         self._record()
         # the held inputs after the first fix are replayed; the ones before it only aligned
         self.counts["inputs_before_start"] += k0
@@ -645,7 +746,7 @@ def _trajectories(res: GpsSlamResult) -> dict[str, r.Trajectory]:
     gps = r.Trajectory(t_ns=fx.t_ns, xyz=fx.enu, quat_xyzw=quat, frame_id="enu", cov=cov,
                        cov_order=("x", "y", "z", "rx", "ry", "rz"), cov_frame="world",
                        meta={"estimate": "GPS fixes (orientation not measured: identity)"})
-    return {"ekfi": ekfi, "gps": gps}
+    return {"ekfi": ekfi, "gps": gps} if len(fx) else {"ekfi": ekfi}  # gnss=none: no fixes
 
 
 class GpsSlamPipeline(RunnerAdapter):
@@ -675,6 +776,9 @@ def make_runner(ctx: RunContext) -> RunnerAdapter:
     camera (and ``vslam.mode`` not ``off``) the coupled run of :mod:`pipelines.gps_slam.coupled`."""
     cfg: GpsSlamRunConfig = ctx.cfg
     origin = gnss.parse_origin(ctx.options["origin"]) if ctx.options.get("origin") else None
+    if cfg.gnss == "none" and origin is None:
+        raise UsageError("gps-slam: gnss=none needs --origin LAT,LON,ALT: where the robot "
+                         "starts (the geo-referenced outputs are placed from it)")
     outages = gnss.parse_outages(ctx.options.get("gps_outage") or ())
     camera = "image" in ctx.roles and "image_info" in ctx.roles
     if cfg.vslam.mode == "on" and not camera:

@@ -177,3 +177,35 @@ def test_sift_runs_on_a_reduced_image_for_a_large_camera_unless_set() -> None:
     auto = VisualSlam(VslamConfig(), cam, np.ones(3), 100.0)
     fixed = VisualSlam(VslamConfig(pyramid_level=0), cam, np.ones(3), 100.0)
     assert auto.frontend.cfg.pyramid_level == 1 and fixed.frontend.cfg.pyramid_level == 0
+
+
+def test_without_gps_the_camera_and_the_odometry_carry_the_run(runs: dict[str, Path],
+                                                                log: Path) -> None:
+    """``gnss=none`` on the camera log (its GPS ignored), started at the truth's first pose: the
+    V-SLAM runs on EKF-I's dead reckoning; both stay within metres of the truth, and nothing
+    is written for the GPS."""
+    from pipelines.geodesy import LocalTangentPlane
+
+    tg, xg, qg = tum(runs["alone"] / "ground_truth.tum")
+    yaw0 = float(np.degrees(np.arctan2(2 * (qg[0, 3] * qg[0, 2] + qg[0, 0] * qg[0, 1]),
+                                       1 - 2 * (qg[0, 1] ** 2 + qg[0, 2] ** 2))))
+    lat, lon, h = LocalTangentPlane(*map(float, ORIGIN.split(","))).enu_to_geodetic(xg[0])
+    d = log.parent / "nogps"
+    res = invoke("-q", "run", log, "--pipeline", "gps-slam", "--set", "gnss=none",
+                 "--origin", f"{float(lat):.9f},{float(lon):.9f},{float(h):.4f}",
+                 "--set", f"initial_yaw_deg={yaw0}", "--out", d, "--no-plots")
+    assert res.exit_code == 0, res.output
+    m = json.loads((d / "manifest.json").read_text())
+    assert m["status"] == "complete" and m["parts"] == ["ekf-i", "v-slam"]
+    assert m["vslam"]["frames"] > 100 and "vslam_fixes_used" not in m["counts"]
+    assert not (d / "trajectory_gps.tum").exists()
+    out = {}
+    for name in ("ekfi", "fused"):
+        t, x, q = tum(d / f"trajectory_{name}.tum")
+        inside = (t >= tg[0]) & (t <= tg[-1])
+        g = np.column_stack([np.interp(t[inside], tg, xg[:, k]) for k in range(2)])
+        e = np.linalg.norm(x[inside, :2] + xg[0, :2] - g, axis=1)
+        out[name] = e
+    # measured: RMS 0.87 m EKF-I, 3.1 m fused (its position rides on the coupled EKF-I's
+    # speed; docs/gps-slam-vslam.md, "Known limitations"); a wrong origin or heading is tens
+    assert rms(out["ekfi"]) < 2.0 and rms(out["fused"]) < 6.0

@@ -234,3 +234,51 @@ def test_a_rotated_imu_without_tf_is_fixed_by_imu_xyz_rpy(sim, run: Path, tmp_pa
     res = scanloc("run", log, "--pipeline", "gps-slam", "--no-plots",
                   "--set", "imu_extrinsic=config", "--out", tmp_path / "c")
     assert res.exit_code == 2 and "imu_xyz_rpy" in res.output
+
+
+def _start_of(gt_path: Path) -> tuple[str, float, np.ndarray]:
+    """``--origin`` at the truth's first position, its heading (deg) and that position (ENU)."""
+    from pipelines.geodesy import LocalTangentPlane
+
+    gt = read_tum(gt_path)
+    p0 = gt.xyz[0]
+    q = gt.quat_xyzw[0]
+    yaw = np.degrees(np.arctan2(2 * (q[3] * q[2] + q[0] * q[1]), 1 - 2 * (q[1] ** 2 + q[2] ** 2)))
+    lat, lon, h = LocalTangentPlane(*map(float, ORIGIN.split(","))).enu_to_geodetic(p0)
+    return f"{float(lat):.9f},{float(lon):.9f},{float(h):.4f}", float(yaw), p0
+
+
+def test_a_log_without_gps_needs_gnss_none_and_then_dead_reckons_from_origin(
+        sim, run: Path, tmp_path: Path) -> None:
+    """No fix and no raw epoch in the log: ``auto`` stops with the way out named; ``gnss=none``
+    without ``--origin`` is a usage error; with both (the origin and heading at the truth's
+    start) the run starts exactly there and dead-reckons on the IMU and the wheels: within
+    5 m of the truth after 70 s and 175 m (3.5 m measured; 18.8 m before the gyro bias was
+    aligned against the odometry's yaw rate: the drive starts on a curve), its covariance
+    growing instead of bounded, and no GPS trajectory written."""
+    path = write(tmp_path / "nogps.mcap", [m for m in sim if not m[0].startswith("/gps")])
+    res = scanloc("run", path, "--pipeline", "gps-slam", "--origin", ORIGIN, "--out",
+                  tmp_path / "a")
+    assert res.exit_code == 2 and "no gps topic" in res.output and "gnss=none" in res.output
+    res = scanloc("run", path, "--pipeline", "gps-slam", "--set", "gnss=none", "--out",
+                  tmp_path / "b")
+    assert res.exit_code == 2 and "gnss=none needs --origin" in res.output
+    origin, yaw0, p0 = _start_of(run / "ground_truth.tum")
+    out = tmp_path / "c"
+    res = scanloc("run", path, "--pipeline", "gps-slam", "--set", "gnss=none", "--origin", origin,
+                  "--set", f"initial_yaw_deg={yaw0}", "--out", out, "--no-plots")
+    assert res.exit_code == 0, res.output
+    m = json.loads((out / "manifest.json").read_text())
+    assert m["status"] == "complete" and any("gnss=none" in n for n in m["notes"])
+    assert "fixes" not in m["counts"] and not (out / "trajectory_gps.tum").exists()
+    est = read_tum(out / "trajectory_ekfi.tum")
+    np.testing.assert_allclose(est.xyz[0], 0.0, atol=0.05)  # the start is the origin
+    gt = read_tum(out / "ground_truth.tum")
+    truth = np.column_stack([np.interp(est.t_ns, gt.t_ns, gt.xyz[:, k]) for k in range(2)])
+    err = np.linalg.norm(est.xyz[:, :2] + p0[:2] - truth, axis=1)
+    assert err[0] < 0.05 and err[-1] < 5.0, (err[0], err[-1])
+    track = read_track_csv(out / "track_ekfi.csv")  # geo-referenced from --origin
+    np.testing.assert_allclose(track.origin_geodetic, [float(v) for v in origin.split(",")])
+    np.testing.assert_allclose(track.enu, est.xyz, atol=1e-6)
+    P = np.load(out / "covariance_ekfi.npz")["cov"]
+    assert np.trace(P[-1, 3:5, 3:5]) > 10 * np.trace(P[len(P) // 10, 3:5, 3:5])
