@@ -113,8 +113,11 @@ class VisualSlam:
         self._t_ns = 0
         self._roll = self._pitch = 0.0
         self._track_landmark: dict[int, int] = {}  # front-end track id -> landmark id
-        self._poses: dict[int, np.ndarray] = {}  # frame stamp -> pose (recent frames)
+        # frame stamp -> camera pose (R, p) of the recent frames chained from the predicted
+        # motions only (a dead-reckoned frame: a track's first view for eq. 19)
+        self._cams: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         self._prev_pose: np.ndarray | None = None
+        self._prev_attitude = (0.0, 0.0)
         self._velocity: tuple[float, float, float, float] | None = None
         self._fused_ns: dict[int, int] = {}  # local map -> when it last closed a loop
         self._last_closed_start_ns = -2 ** 62  # start of the map of the last loop closure
@@ -203,7 +206,9 @@ class VisualSlam:
         if gap > cfg.max_frame_gap_s:
             self.frontend.reset()
             self.counts["frame_gaps"] += 1
-        feats = self.frontend.process(t_ns, image, motion=self._motion_prior())
+        prior = self._motion_prior()
+        self._chain_camera(t_ns, None if gap > cfg.max_frame_gap_s else prior)
+        feats = self.frontend.process(t_ns, image, motion=prior)
         rejected: Counter[str] = Counter()
         used = feats.moving.copy()
         rejected["moving"] += int(feats.moving.sum())
@@ -219,9 +224,9 @@ class VisualSlam:
         self.frame_interval_s = gap or self.frame_interval_s
         self.last_frame_ns = t_ns
         self._prev_pose = ekf.pose.copy()
-        self._poses[t_ns] = ekf.pose.copy()
-        while len(self._poses) > self.frontend.cfg.history_len + 2:  # a track's first view
-            self._poses.pop(next(iter(self._poses)))
+        self._prev_attitude = (self._roll, self._pitch)
+        while len(self._cams) > self.frontend.cfg.history_len + 2:  # a track's first view
+            self._cams.pop(next(iter(self._cams)))
         rec = FrameRecord(t_ns, len(feats), matched, new, loop, dict(rejected))
         self.frames.append(rec)
         self.counts["frames"] += 1
@@ -236,12 +241,27 @@ class VisualSlam:
         motion-prior check of the features moving against the scene)."""
         if self._prev_pose is None:
             return None
-        return self._relative_camera(self._prev_pose, self.ekf.pose)
+        return self._relative_camera(self._prev_pose, self.ekf.pose, self._prev_attitude)
 
-    def _relative_camera(self, pose1: np.ndarray, pose2: np.ndarray
-                         ) -> tuple[np.ndarray, np.ndarray]:
-        """``(R_21, t_21)`` with ``X_2 = R_21 X_1 + t_21`` between two robot poses' cameras."""
-        _, R1, p1 = camera_pose(pose1, self.camera, self._roll, self._pitch)
+    def _chain_camera(self, t_ns: int, prior: tuple[np.ndarray, np.ndarray] | None) -> None:
+        """The camera pose of this frame in the chain of predicted motions: ``R_2 = R_1 R_21ᵀ``,
+        ``p_2 = p_1 − R_2 t_21``; a new chain without a prior (first frame, a gap). The updates'
+        corrections (a fix moving the robot by decimetres) are not motion between the views."""
+        if prior is None or not self._cams:
+            self._cams.clear()
+            self._cams[t_ns] = (np.eye(3), np.zeros(3))
+            return
+        R1, p1 = self._cams[next(reversed(self._cams))]
+        R21, t21 = prior
+        R2 = R1 @ R21.T
+        self._cams[t_ns] = (R2, p1 - R2 @ t21)
+
+    def _relative_camera(self, pose1: np.ndarray, pose2: np.ndarray,
+                         attitude1: tuple[float, float]) -> tuple[np.ndarray, np.ndarray]:
+        """``(R_21, t_21)`` with ``X_2 = R_21 X_1 + t_21`` between two robot poses' cameras, the
+        first at its own ``(roll, pitch)``, the second at the current one: the floor's sway
+        changes the attitude between views by as much as the parallax of a far landmark."""
+        _, R1, p1 = camera_pose(pose1, self.camera, *attitude1)
         _, R2, p2 = camera_pose(pose2, self.camera, self._roll, self._pitch)
         return R2.T @ R1, R2.T @ (p1 - p2)
 
@@ -378,13 +398,15 @@ class VisualSlam:
 
     def _depth_prior(self, feats: FrameFeatures, d: int) -> tuple[float, float]:
         """Inverse depth prior of a new landmark from its track's first and current views
-        (eq. 19 with the EKF's relative pose), or the wide prior without enough parallax."""
+        (eq. 19 with the relative pose of the predicted motions between them), or the wide prior
+        without enough parallax."""
         assert self.ekf is not None
         cfg = self.cfg
         t1, uv1 = feats.history(int(feats.track_id[d]))[0]
-        if t1 not in self._poses:
+        if t1 not in self._cams:
             return cfg.rho_prior, cfg.sigma_rho_prior
-        R21, t21 = self._relative_camera(self._poses[t1], self.ekf.pose)
+        (R1, p1), (R2, p2) = self._cams[t1], self._cams[next(reversed(self._cams))]
+        R21, t21 = R2.T @ R1, R2.T @ (p1 - p2)  # first view -> now, predicted motion only
         _, z2, parallax = epipolar_depth(np.asarray(uv1)[None], feats.uv[d][None], R21, t21,
                                          self.camera)
         z, alpha = float(z2[0]), float(parallax[0])
