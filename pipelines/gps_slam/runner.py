@@ -146,6 +146,9 @@ class GpsSlamRun:
         self.odometry_source = choose_odometry(cfg, roles)
         self.gnss_mode = choose_gnss(cfg, roles)
         self.use_imu = cfg.use_imu and "imu" in roles
+        if self.gnss_mode == "none" and not self.use_imu and self.odometry_source == "none":
+            raise TopicError("gps-slam: gnss=none needs an IMU or odometry to dead-reckon on; the "
+                             "log has neither (name them with --topic imu=/name or odom=/name)")
         self.roles_read = tuple(k for k in roles if (k == "gps" and self.gnss_mode != "none")
                                 or (k == "imu" and self.use_imu)
                                 or (k == "gnss_raw" and self.gnss_mode == "pseudorange")

@@ -263,6 +263,11 @@ def test_a_log_without_gps_needs_gnss_none_and_then_dead_reckons_from_origin(
     res = scanloc("run", path, "--pipeline", "gps-slam", "--set", "gnss=none", "--out",
                   tmp_path / "b")
     assert res.exit_code == 2 and "gnss=none needs --origin" in res.output
+    bare = write(tmp_path / "bare.mcap", [m for m in sim if m[0] in ("/gps/fix", "/mocap/pose")])
+    res = scanloc("run", bare, "--pipeline", "gps-slam", "--set", "gnss=none", "--origin",
+                  ORIGIN, "--out", tmp_path / "d")
+    assert res.exit_code == 2 and "needs an IMU or odometry" in res.output
+    assert not (tmp_path / "d").exists()
     origin, yaw0, p0 = _start_of(run / "ground_truth.tum")
     out = tmp_path / "c"
     res = scanloc("run", path, "--pipeline", "gps-slam", "--set", "gnss=none", "--origin", origin,
