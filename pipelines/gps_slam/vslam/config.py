@@ -66,6 +66,10 @@ class VslamConfig:
             nor for one it has just used, nor for the neighbours of that one (maps are stored
             without their cross-covariance, and neighbours share the robot's error of the time
             they were mapped): fusing those would count the same information twice.
+        max_bases_in_state: the local maps' bases stay in the EKF for loop closing (4 states
+            each); beyond this many, the base of the map whose base is nearest another one (the
+            most redundant place) leaves the state and that map is no longer tried for a loop,
+            which bounds the update's O(n²) cost on long logs (the sample log makes 93 maps).
         v_model_sigma_mps: motion-model noise (V of eq. 4) added to the integration filter's
             own speed variance, per √s.
         w_model_sigma_radps: motion-model noise (Ω of eq. 4) added to its yaw-rate variance,
@@ -99,6 +103,7 @@ class VslamConfig:
     loop_radius_m: float = 15.0
     loop_min_matches: int = 5
     loop_min_age_s: float = 60.0
+    max_bases_in_state: int = 150
     v_model_sigma_mps: float = 0.02
     w_model_sigma_radps: float = 0.01
     z_walk_sigma_mps: float = 0.01
@@ -126,6 +131,7 @@ class VslamConfig:
             "loop_radius_m": number(gt=0, le=1e5),
             "loop_min_matches": integer(ge=1, le=1000),
             "loop_min_age_s": number(ge=0, le=1e6),
+            "max_bases_in_state": integer(ge=2, le=100000),
             "v_model_sigma_mps": number(ge=0, le=100),
             "w_model_sigma_radps": number(ge=0, le=100),
             "z_walk_sigma_mps": number(ge=0, le=100),

@@ -984,14 +984,25 @@ class VslamEkf:
 
     def _drop(self, ids: list[int]) -> None:
         """Marginalise landmarks out (delete their rows and columns)."""
-        drop = np.concatenate([np.arange(self.block(i).start, self.block(i).stop)
-                               for i in ids]) if ids else np.zeros(0, int)
+        for i in ids:
+            self._block(i)  # raises for an unknown id
+        self._drop_keys([int(i) for i in ids])
+
+    def _drop_keys(self, keys: list[int | tuple[str, int]]) -> None:
+        spans = [self._blocks[k] for k in keys]
+        drop = np.concatenate([np.arange(b.offset, b.offset + b.size) for b in spans]) \
+            if spans else np.zeros(0, int)
         keep = np.setdiff1d(np.arange(self.size), drop)
         self._x = self._x[keep]
         self._P = self._P[np.ix_(keep, keep)]
-        for i in ids:
-            del self._blocks[i]
+        for k in keys:
+            del self._blocks[k]
         self._reindex()
+
+    def remove_base(self, base_id: int) -> None:
+        """Marginalise base ``B_k`` out of the state (its map can then no longer re-enter)."""
+        self.base_slice(base_id)  # raises for an unknown base
+        self._drop_keys([(BASE, int(base_id))])
 
     def insert_landmarks(self, points: np.ndarray, cov: np.ndarray,
                          ids: Sequence[int] | None = None,

@@ -103,7 +103,7 @@ class VisualSlam:
         self.assoc_cfg = AssociationConfig()
         self._bias = (np.asarray(gps_bias_sigma_m, dtype=float), float(gps_bias_tau_s))
         self.ekf: VslamEkf | None = None
-        self.maps = SubmapManager(cfg.th_plus, cfg.th_minus)
+        self.maps = SubmapManager(cfg.th_plus, cfg.th_minus, cfg.max_bases_in_state)
         self.landmarks: dict[int, Landmark] = {}  # every landmark ever made (ids never reused)
         self.counts: Counter[str] = Counter()
         self.frames: list[FrameRecord] = []
@@ -323,7 +323,7 @@ class VisualSlam:
         maps.sync(ekf, landmarks=False)  # the bases as the EKF knows them now
         # eq. 25 over every map, the current one included: only when an older map's base is the
         # nearest has the robot come back to ground it mapped before
-        j = maps.nearest(ekf.pose[:3], exclude=maps.loaded)
+        j = maps.nearest(ekf.pose[:3], exclude=maps.loaded | maps.retired)
         if j is None or j == maps.current.id:
             return 0
         old = maps.submaps[j]

@@ -191,9 +191,14 @@ class SubmapManager:
 
     Args:
         th_plus, th_minus: Th⁺ and Th⁻ of the key-instant rule.
+        max_bases: at most this many bases stay in the EKF (each adds 4 states, and the update
+            costs O(n²)); beyond it the base of the frozen map with the nearest other base
+            (the most redundant place) is marginalised out, and that map is retired: kept for
+            the outputs as it was, no longer tried for a loop closure.
     """
 
-    def __init__(self, th_plus: int = TH_PLUS, th_minus: int = TH_MINUS) -> None:
+    def __init__(self, th_plus: int = TH_PLUS, th_minus: int = TH_MINUS,
+                 max_bases: int = 10**9) -> None:
         if not 0 <= th_minus < th_plus:
             raise PipelineError(f"submaps: need 0 <= Th- < Th+, got {th_minus}, {th_plus}")
         self.th_plus, self.th_minus = int(th_plus), int(th_minus)
@@ -201,6 +206,10 @@ class SubmapManager:
         self.closures: list[LoopClosure] = []
         self._owner: dict[int, int] = {}  # landmark id -> submap that mapped it
         self._loaded: set[int] = set()  # older submaps whose landmarks are in the EKF now
+        if max_bases < 2:
+            raise PipelineError(f"submaps: max_bases must be at least 2, got {max_bases}")
+        self.max_bases = int(max_bases)
+        self.retired: set[int] = set()  # maps whose base left the EKF (no more loop closures)
 
     @property
     def current(self) -> Submap:
@@ -252,7 +261,24 @@ class SubmapManager:
         sm = Submap(len(self.submaps), ekf.pose, ekf.P_pose, parent, int(t_ns), reason=reason)
         ekf.add_base(sm.id)
         self.submaps.append(sm)
+        if len(ekf.base_ids) > self.max_bases:
+            self._retire_one(ekf)
         return sm
+
+    def _retire_one(self, ekf: VslamEkf) -> None:
+        """Marginalise the base of the frozen, unloaded map whose base is nearest another
+        base (ties: the older), after a last refresh of its landmarks in G."""
+        cand = [i for i in ekf.base_ids if i != self.current.id and i not in self._loaded]
+        if not cand:
+            return
+        B = np.array([ekf.base(i)[:2] for i in ekf.base_ids])
+        ids = list(ekf.base_ids)
+        D = np.linalg.norm(B[:, None] - B[None], axis=2) + np.diag(np.full(len(ids), np.inf))
+        gap = {i: float(D[ids.index(i)].min()) for i in cand}
+        victim = min(cand, key=lambda i: (gap[i], i))
+        self._refresh(ekf, self.submaps[victim])
+        ekf.remove_base(victim)
+        self.retired.add(victim)
 
     def _freeze(self, ekf: VslamEkf, ids: list[int]) -> None:
         """Remove ``ids`` from the EKF and store each in its own submap, in the frame of that
@@ -283,6 +309,8 @@ class SubmapManager:
         """Bring every map's base (and, with ``landmarks``, its stored landmarks in G) up to the
         EKF's current estimate of its base."""
         for sm in self.submaps:
+            if sm.id in self.retired:
+                continue  # as it was when its base left the EKF
             if landmarks:
                 self._refresh(ekf, sm)
             else:
@@ -332,6 +360,8 @@ class SubmapManager:
                                 f"{self.current.id}, {len(self.submaps)} maps)")
         if sid in self._loaded:
             raise PipelineError(f"submaps: map {sid} is already fused into the current map")
+        if sid in self.retired:
+            raise PipelineError(f"submaps: map {sid} is retired (its base left the EKF)")
         if release_others:
             for other in sorted(self._loaded):
                 self.release(ekf, other)

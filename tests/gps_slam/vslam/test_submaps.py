@@ -228,7 +228,8 @@ def test_fuse_reinserts_under_the_same_ids_and_release_freezes_them_back() -> No
 
 
 # --- 4. loop closure ------------------------------------------------------------------------------
-def _loop_run(seed: int, close: bool, start_sigma: tuple[float, ...] | None = None) -> dict:
+def _loop_run(seed: int, close: bool, start_sigma: tuple[float, ...] | None = None,
+              max_bases: int = 10**9) -> dict:
     """1.2 laps of the loop with noisy inputs and pixels, local maps of Th⁺ = 20 features;
     with ``close``, the first map whose base is within 5 m and which was frozen more than 20 s
     ago is fused (eq. 25-26). ``start_sigma``: the start pose's std ``(x, y, z, ψ)``, the start
@@ -243,15 +244,15 @@ def _loop_run(seed: int, close: bool, start_sigma: tuple[float, ...] | None = No
     f = VslamEkf(sc.camera, r0, P0, BIAS_SIGMA, BIAS_TAU,
                  model_noise_psd=(0.0, 0.0, 0.0, 0.0), sigma_px=spx)
     fe = OracleFrontend(sc, r_fe, sigma_px=spx, rho_sigma_rel=0.3, iterations=3)
-    mgr = SubmapManager(th_plus=20, th_minus=6)
+    mgr = SubmapManager(th_plus=20, th_minus=6, max_bases=max_bases)
     mgr.start_new(f, 0, "start")
     fe.step(f, 0)
-    errs, k_close, rec = [], None, None
+    errs, k_close, rec, most_bases = [], None, None, 1
     to_ns = lambda k: int(round(k * sc.dt * 1e9))  # noqa: E731
     for k in range(sc.n_steps - 1):
         f.predict(sc.v[k] + sv * r_in.standard_normal(), sc.omega[k] + sw * r_in.standard_normal(),
                   sc.dt, sv**2, sw**2)
-        j = mgr.nearest(f.pose, exclude={mgr.current.id})
+        j = mgr.nearest(f.pose, exclude={mgr.current.id} | mgr.retired)
         old = j is not None and mgr.submaps[j].end_ns is not None \
             and to_ns(k + 1) - mgr.submaps[j].end_ns > 20e9
         if close and rec is None and old and \
@@ -268,6 +269,7 @@ def _loop_run(seed: int, close: bool, start_sigma: tuple[float, ...] | None = No
         reason = mgr.key_instant(f)
         if reason:
             mgr.start_new(f, to_ns(k + 1), reason)
+            most_bases = max(most_bases, len(f.base_ids))
         e = f.pose - sc.poses[k + 1]
         e[3] = wrap_angle(e[3])
         errs.append(e)
@@ -277,7 +279,7 @@ def _loop_run(seed: int, close: bool, start_sigma: tuple[float, ...] | None = No
     err[3] = wrap_angle(err[3])
     return {"errs": np.array(errs), "k_close": k_close, "rec": rec, "mgr": mgr,
             "nees": float(err @ np.linalg.solve(cov, err)), "dof": len(err),
-            "P_pose": f.P_pose, "pose_nees": float(err[:4] @ np.linalg.solve(cov[:4, :4],
+            "P_pose": f.P_pose, "most_bases": most_bases, "ekf": f, "pose_nees": float(err[:4] @ np.linalg.solve(cov[:4, :4],
                                                                               err[:4]))}
 
 
@@ -331,3 +333,19 @@ def test_loop_closure_does_not_learn_the_start_error_the_old_map_shares(monkeypa
     monkeypatch.setattr(VslamEkf, "insert_landmarks_local", without_cross)
     run = _loop_run(0, close=True, start_sigma=start)
     assert np.all(np.sqrt(np.diag(run["P_pose"]))[:2] < 0.8 * 0.5)
+
+
+def test_a_cap_on_the_bases_retires_the_most_redundant_maps_and_still_closes_the_loop() -> None:
+    """``max_bases`` = 3: the EKF never holds more bases; the retired maps keep their landmarks
+    for the outputs but cannot be fused; the loop still closes (on a map that kept its base) and
+    corrects the robot."""
+    run = _loop_run(0, close=True, max_bases=3)
+    mgr, rec = run["mgr"], run["rec"]
+    assert run["most_bases"] == 3 and len(mgr.retired) >= 1 and len(run["ekf"].base_ids) <= 3
+    assert rec is not None and rec.matched not in mgr.retired and rec.landmarks_matched >= 1
+    k = run["k_close"]
+    assert np.linalg.norm(run["errs"][-1, :2]) < np.linalg.norm(run["errs"][k - 2, :2])
+    old = mgr.submaps[min(mgr.retired)]
+    assert len(old.landmark_ids) and old.landmarks.shape == (len(old.landmark_ids), 3)
+    with pytest.raises(PipelineError, match="retired"):
+        mgr.fuse(run["ekf"], min(mgr.retired), 0)
