@@ -27,11 +27,12 @@ SPEC = PipelineSpec(
                        "gps_dropped.tum for `scanloc eval`.", kind="multiple",
                        metavar="START:DURATION"),
         PipelineOption("--origin", "origin", "Origin of the local ENU frame (deg, deg, m above "
-                       "the WGS-84 ellipsoid). Default: the first valid fix.",
+                       "the WGS-84 ellipsoid). Default: the first valid fix; without GPS "
+                       "(--set gnss=none) required: the run starts there.",
                        metavar="LAT,LON,ALT"),
     ),
     topics_help="NavSatFix and/or raw GNSS epochs (scanloc_msgs/GnssEpoch: pseudo-ranges, "
-                "fused tightly when present); Imu (strapdown at its rate; frame from TF), wheel "
+                "fused tightly when present; a log without either needs --set gnss=none); Imu (strapdown at its rate; frame from TF), wheel "
                 "encoders (JointState *left*/*right*) or nav_msgs/Odometry (body velocity), "
                 "ground truth, /tf_static or /tf (IMU, antenna and camera poses); Image or "
                 "CompressedImage with its CameraInfo (the visual SLAM, vslam.mode)",
