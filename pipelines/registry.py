@@ -59,11 +59,20 @@ class PipelineOption:
 
 @dataclass(frozen=True)
 class Needs:
-    """One input a pipeline cannot run without: any of ``roles``; ``what`` says it in words."""
+    """One input a pipeline cannot run without: any of ``roles``; ``what`` says it in words.
+    ``waiver``: a ``KEY=VALUE`` of the pipeline's configuration that lets it run without
+    (``gnss=none``); the driver then skips the check and says so in its message."""
 
     label: str
     roles: tuple[str, ...]
     what: str
+    waiver: str = ""
+
+    def waived(self, cfg: object) -> bool:
+        if not self.waiver:
+            return False
+        key, _, value = self.waiver.partition("=")
+        return str(getattr(cfg, key, None)) == value
 
 
 @dataclass(frozen=True)

@@ -17,8 +17,8 @@ def describe(spec: registry.PipelineSpec) -> dict[str, Any]:
     return {
         "name": spec.name,
         "description": spec.description,
-        "requires": [{"input": n.label, "roles": list(n.roles), "what": n.what}
-                     for n in spec.requires],
+        "requires": [{"input": n.label, "roles": list(n.roles), "what": n.what,
+                      "waiver": n.waiver} for n in spec.requires],
         "accepts": list(spec.accepts),
         "reads": spec.topics_help,
         "options": [{"flag": o.flag, "kind": o.kind, "choices": list(o.choices),
@@ -52,7 +52,8 @@ def pipelines(name: str | None, log_path: Path | None, as_json: bool) -> None:
     for doc in docs:
         click.echo(f"{doc['name']}: {doc['description']}")
         for need in doc["requires"]:
-            click.echo(f"  needs {need['input']}: {need['what']} (role {' or '.join(need['roles'])})")
+            click.echo(f"  needs {need['input']}: {need['what']} (role {' or '.join(need['roles'])})"
+                       + (f"; without it: --set {need['waiver']}" if need["waiver"] else ""))
         click.echo(f"  reads when present: {', '.join(doc['accepts'])}")
         click.echo(f"  {doc['reads']}")
         for o in doc["options"]:

@@ -179,9 +179,11 @@ def run_pipeline(spec: registry.PipelineSpec, log_path: Path, cfg: Any, options:
     with open_log(log_path, **log_kwargs) as log:
         roles = log.resolve_roles(required=[], optional=spec.roles)
         for need in spec.requires:
-            if not any(r in roles for r in need.roles):
+            if not any(r in roles for r in need.roles) and not need.waived(cfg):
                 raise TopicError(f"{log_path}: no {need.label} topic: need {need.what}; "
-                                 f"use --topic {need.roles[0]}=/name")
+                                 f"use --topic {need.roles[0]}=/name"
+                                 + (f", or --set {need.waiver} to run without it"
+                                    if need.waiver else ""))
         count = {t.name: t.count for t in log.topics}
         frames = FrameTree()
         try:

@@ -5,7 +5,7 @@ heavy modules are named, and imported only when a run starts."""
 
 from __future__ import annotations
 
-from pipelines.registry import PipelineOption, PipelineSpec
+from pipelines.registry import Needs, PipelineOption, PipelineSpec
 
 SPEC = PipelineSpec(
     name="gps-slam",
@@ -14,10 +14,11 @@ SPEC = PipelineSpec(
                 "when the log has a camera; geo-referenced outputs, GPS outages",
     config="pipelines.gps_slam.runconfig:GpsSlamRunConfig",
     presets={"default": None, "paper": "paper"},
-    # GPS (role gps or gnss_raw) is checked by the runner: a run without it is possible, but
-    # only when asked for (gnss=none)
-    requires=(),
-    accepts=("gps", "gnss_raw", "imu", "wheel_encoders", "odom", "ground_truth", "tf_static", "tf", "image",
+    # a run without GPS is possible, but only when asked for (gnss=none)
+    requires=(Needs("gps", ("gps", "gnss_raw"),
+                    "sensor_msgs/NavSatFix fixes or raw GNSS epochs (scanloc_msgs/GnssEpoch)",
+                    waiver="gnss=none"),),
+    accepts=("imu", "wheel_encoders", "odom", "ground_truth", "tf_static", "tf", "image",
              "image_info"),
     runner="pipelines.gps_slam.runner:make_runner",
     writer="pipelines.gps_slam.outputs:write_gps_slam_outputs",
