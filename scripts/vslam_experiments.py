@@ -37,7 +37,12 @@ nearest centre.
 Printed: three Markdown tables (solutions, maps, the issue's targets as pass/fail), the paper's
 values beside ours where it gives them. ``--json`` writes every number.
 
-Usage: ``python scripts/vslam_experiments.py [--work DIR] [--json FILE] [--reuse]``. ``--work``
+``--seeds A-B`` adds held-out drives: the sample log's settings with simulation seeds A…B
+(one realisation of the receiver's bias, the noise and the billboards each), the default run on
+each, and a table of the horizontal RMS and position ANEES of EKF-I and the fused solution per
+seed: how often the fused solution beats EKF-I, beside the one realisation of the sample log.
+
+Usage: ``python scripts/vslam_experiments.py [--work DIR] [--json FILE] [--reuse] [--seeds A-B]``. ``--work``
 keeps the simulated log and the run folders (default: a temporary folder, removed at the end);
 ``--reuse`` takes the log and every run folder already in ``--work`` made by the same command.
 """
@@ -62,8 +67,10 @@ ROOT = Path(__file__).resolve().parent.parent
 SCANLOC = [sys.executable, "-m", "scanloc_cli.main", "-q"]
 ORIGIN = "50.8466,4.3528,60"  # the simulator's origin: the truth's ENU frame
 SAMPLE_LOG = ROOT / "sample_logs" / "outdoor-gps.bag"
-SIMULATE_MEMS = ("outdoor-gps", "--format", "ros1", "--seed", "5", "--set", "camera_rate_hz=5",
-                 "--set", "jpeg_quality=70", "--set", "gnss_raw=true", "--set", "sensor_grade=mems")
+# the sample log's settings (scripts/make_sample_logs.py); the mems log is the same drive
+SIMULATE_SAMPLE = ("outdoor-gps", "--format", "ros1", "--seed", "5", "--set", "camera_rate_hz=5",
+                   "--set", "jpeg_quality=70", "--set", "gnss_raw=true")
+SIMULATE_MEMS = (*SIMULATE_SAMPLE, "--set", "sensor_grade=mems")
 LAP_M = 300.0  # the loop's length (the simulator's loop_length_m)
 LANDMARK_SIGMA_MAX_M = 3.5  # the base's σ (≈ 0.9, 0.9, 1.7 m) is in every landmark's
 SOLUTIONS = (("gps", "GPS alone"), ("ekfi", "EKF-I"), ("ekfi_coupled", "EKF-I coupled"),
@@ -316,6 +323,44 @@ def _eval_metrics(ev: dict[str, Any], name: str) -> dict[str, Any]:
     return {k: m.get(k) for k in keys}
 
 
+def seed_runs(work: Path, seeds: list[int], reuse: bool) -> list[dict[str, Any]]:
+    """The default run on held-out drives (the sample log's settings, other seeds)."""
+    out = []
+    for seed in seeds:
+        log = work / f"seed{seed}.bag"
+        if not (reuse and log.exists()):
+            args = list(SIMULATE_SAMPLE[1:])
+            args[args.index("--seed") + 1] = str(seed)
+            subprocess.run([*SCANLOC, "simulate", "outdoor-gps", "--out", str(log), *args,
+                            "--force"], check=True, cwd=ROOT, stdout=subprocess.DEVNULL)
+        d = work / "runs" / f"seed{seed}"
+        info = run_cli(log, d, (), reuse)
+        row: dict[str, Any] = {"seed": seed, "wall_s": info["wall_s"]}
+        for name in ("ekfi", "fused"):
+            s_ = scores(d, name, (), math.inf)
+            row[name] = {"horizontal_rms_m": s_["horizontal_rms_m"], **_eval_metrics(info["eval"], name)}
+        out.append(row)
+    return out
+
+
+def table_seeds(rows: list[dict[str, Any]]) -> str:
+    lines = ["| seed | EKF-I RMS [m] | fused RMS [m] | fused better | EKF-I ANEES [corr. 95 %] "
+             "| fused ANEES [corr. 95 %] |", "|---|---|---|---|---|---|"]
+    for r in rows:
+        e, f = r["ekfi"], r["fused"]
+        cell = lambda m: (f"{m['anees_pos']:.2f} [{m['anees_pos_lo_corr']:.2f}, "  # noqa: E731
+                          f"{m['anees_pos_hi_corr']:.2f}]")
+        lines.append(f"| {r['seed']} | {e['horizontal_rms_m']:.2f} | {f['horizontal_rms_m']:.2f} "
+                     f"| {'yes' if f['horizontal_rms_m'] < e['horizontal_rms_m'] else 'no'} "
+                     f"| {cell(e)} | {cell(f)} |")
+    if rows:
+        me = np.mean([r["ekfi"]["horizontal_rms_m"] for r in rows])
+        mf = np.mean([r["fused"]["horizontal_rms_m"] for r in rows])
+        n = sum(r["fused"]["horizontal_rms_m"] < r["ekfi"]["horizontal_rms_m"] for r in rows)
+        lines.append(f"| mean | {me:.2f} | {mf:.2f} | {n} of {len(rows)} | | |")
+    return "\n".join(lines)
+
+
 def experiment(run: Run, log: Path, truth_json: Path, work: Path, reuse: bool) -> dict[str, Any]:
     out = work / "runs" / run.name
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -465,7 +510,12 @@ def main() -> int:
     ap.add_argument("--json", type=Path, help="also write every number here")
     ap.add_argument("--reuse", action="store_true",
                     help="reuse the log and the run folders of an identical earlier run in --work")
+    ap.add_argument("--seeds", help="held-out simulation seeds A-B (e.g. 11-18)")
     args = ap.parse_args()
+    seeds: list[int] = []
+    if args.seeds:
+        a, _, b = args.seeds.partition("-")
+        seeds = list(range(int(a), int(b or a) + 1))
     t_start = time.perf_counter()
     with tempfile.TemporaryDirectory() as tmp_name:
         work = (args.work or Path(tmp_name)).resolve()
@@ -477,16 +527,19 @@ def main() -> int:
                        == json.loads(logs["mems"][1].read_text()))
         results = [experiment(run, logs[run.log][0], logs[run.log][1], work, args.reuse)
                    for run in RUNS]
+        held_out = seed_runs(work, seeds, args.reuse)
     print(table_solutions(results), end="\n\n")
     print(table_maps(results), end="\n\n")
     print(table_targets(results))
+    if held_out:
+        print("\n" + table_seeds(held_out))
     total = time.perf_counter() - t_start
     print(f"\n(mems log simulated in {sim_s:.0f} s; its billboards "
           f"{'equal' if same_boards else 'DIFFER FROM'} the sample log's; total {total:.0f} s)")
     if args.json:
         doc = {"origin": ORIGIN, "lap_length_m": LAP_M, "simulate_mems": list(SIMULATE_MEMS),
                "mems_simulate_wall_s": sim_s, "billboards_equal": same_boards,
-               "paper": PAPER, "total_wall_s": total, "runs": results}
+               "paper": PAPER, "total_wall_s": total, "runs": results, "seeds": held_out}
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(doc, indent=2) + "\n")
     return 0

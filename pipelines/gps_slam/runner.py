@@ -494,13 +494,13 @@ class GpsSlamRun:
             f = np.array([R_bi @ np.asarray(rec.linear_acceleration) for _, rec in imu])
             w = np.array([R_bi @ np.asarray(rec.angular_velocity) for _, rec in imu])
             roll, pitch, b_g = align_stationary(f, w)
-            if self.gnss_mode == "none":
-                # nothing will observe the yaw-rate bias later, and a robot that is already
-                # turning in the window would leave its rate in it: the odometry's yaw rate
-                # over the window is taken out (the x/y rates are small on wheels)
-                w_odo = self._odometry_yaw_rate(items, imu[0][0], imu[-1][0])
-                if w_odo is not None:
-                    b_g = np.array([b_g[0], b_g[1], b_g[2] - w_odo])
+            # a robot that is already turning in the window would leave its turn rate in the
+            # gyro bias (only the fixes, if any, would see it, slowly, as a heading drift): the
+            # odometry's yaw rate over the window is taken out (the x/y rates are small on
+            # wheels)
+            w_odo = self._odometry_yaw_rate(items, imu[0][0], imu[-1][0])
+            if w_odo is not None:
+                b_g = np.array([b_g[0], b_g[1], b_g[2] - w_odo])
             g_dir = np.mean(f, axis=0)  # at rest the specific force points up the body z axis
             tilt = math.degrees(math.acos(float(np.clip(g_dir[2] / np.linalg.norm(g_dir), -1, 1))))
             if self._imu_assumed_aligned and tilt > MAX_START_TILT_DEG:
