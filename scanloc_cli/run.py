@@ -35,7 +35,14 @@ from typing import Any
 import click
 import numpy as np
 
-from formats.errors import DataError, LogFormatError, PipelineError, TopicError, UsageError
+from formats.errors import (
+    DataError,
+    LogFormatError,
+    PipelineError,
+    ScanlocError,
+    TopicError,
+    UsageError,
+)
 from pipelines import registry
 from scanloc_cli import interrupts
 from scanloc_cli.config import resolve_config
@@ -239,10 +246,15 @@ def run_pipeline(spec: registry.PipelineSpec, log_path: Path, cfg: Any, options:
                     "degraded": result.degraded,
                     "roles": roles, "roles_read": sorted(read),
                     "notes": result.notes, "counts": result.counts, **result.manifest}
-                write_outputs(outdir.staging, spec, result, cfg, gt.trajectory(result.world_frame),
-                              log_path=log_path, stats=stats, extra=manifest,
-                              wall_time_s=time.perf_counter() - started,
-                              started_utc=started_utc, created_by=created_by, plots=plots)
+                try:
+                    write_outputs(outdir.staging, spec, result, cfg,
+                                  gt.trajectory(result.world_frame), log_path=log_path,
+                                  stats=stats, extra=manifest,
+                                  wall_time_s=time.perf_counter() - started,
+                                  started_utc=started_utc, created_by=created_by, plots=plots)
+                except ScanlocError as exc:  # name the file as the user will look for it
+                    _at_final_path(exc, outdir.staging, Path(out_dir))
+                    raise
             outdir.commit()
             if error is None and stop.pending:  # arrived while the results were written
                 error = stop.exception()
@@ -257,6 +269,15 @@ def run_pipeline(spec: registry.PipelineSpec, log_path: Path, cfg: Any, options:
     for note in [] if quiet else result.notes:
         click.echo(f"note: {note}", err=True)
     return {name: len(t) for name, t in result.trajectories.items()}
+
+
+def _at_final_path(exc: BaseException, staging: Path, final: Path) -> None:
+    """Rewrite a writer error's staging-folder paths (``<out>/.<name>.scanloc-XXXX/...``, gone
+    once the run ends) as the ``--out`` paths they stand for."""
+    old, new = str(staging), str(final)
+    exc.args = tuple(a.replace(old, new) if isinstance(a, str) else a for a in exc.args)
+    if isinstance(getattr(exc, "path", None), str):
+        exc.path = exc.path.replace(old, new)  # type: ignore[attr-defined]
 
 
 def _feed(m: Any, runner: registry.Runner, frames: Any, gt: GroundTruth) -> bool:

@@ -340,3 +340,26 @@ def test_an_output_folder_holding_an_input_is_refused(circle_log: Path, tmp_path
     res = run_dr(log, tmp_path / "a_file.txt", code=2) if (tmp_path / "a_file.txt").write_text("x") \
         else None
     assert res is not None and "is a file" in res.output
+
+
+def test_a_writer_error_names_the_output_folder_not_the_staging_one(circle_log: Path,
+                                                                     tmp_path: Path) -> None:
+    """The pipeline's writer fails on a file it writes: the one-line error names that file under
+    ``--out`` (the hidden staging folder is gone when the user reads it), and nothing is left."""
+    from dataclasses import replace
+
+    from formats.errors import FileFormatError
+
+    def failing_writer(out_dir: Path, *_: Any, **__: Any) -> Any:
+        raise FileFormatError(Path(out_dir) / "dr_extra.csv", "no rows to write")
+
+    registry.register(replace(SPEC, name="deadreckon-w", writer=failing_writer))
+    try:
+        out = tmp_path / "o"
+        res = scanloc("run", circle_log, "--pipeline", "deadreckon-w", "--out", out, "--no-plots")
+    finally:
+        registry.PIPELINES.pop("deadreckon-w", None)
+    assert res.exit_code == 3 and "Traceback" not in res.output
+    assert f"{out / 'dr_extra.csv'}: no rows to write" in res.output, res.output
+    assert ".scanloc-" not in res.output
+    assert not out.exists() and not [p for p in tmp_path.iterdir() if p.name.startswith(".")]
