@@ -311,9 +311,10 @@ class GpsSlamRun:
 
     def _try_start_without_gps(self, final: bool) -> None:
         """``gnss=none``: start at the first IMU (else odometry) sample, at ``initial_enu_m`` in
-        the frame tangent at ``--origin``, once the IMU's ``align_window_s`` is held (roll, pitch, gyro bias);
-        heading from ``initial_yaw_deg``, else the IMU orientation, else 0 (east), noted. The
-        frame is the start's: its position (and an assumed heading) are exact by definition."""
+        the frame tangent at ``--origin``, once the IMU's ``align_window_s`` is held (roll,
+        pitch, gyro bias); heading from ``initial_yaw_deg``, else the IMU orientation, else 0
+        (east), noted. The frame is the start's: its position (and an assumed heading) are exact
+        by definition."""
         items = self.hold.items()
         k0 = next((k for k, (role, _, _) in enumerate(items) if role == "imu" or
                    (role == self.odometry_source and not self.use_imu)), None)
@@ -323,7 +324,8 @@ class GpsSlamRun:
                                     "from")
             return
         t0 = items[k0][1]
-        if self.use_imu and not final and not self.hold.full() and                 items[-1][1] < t0 + int(self.cfg.ins.align_window_s * 1e9):
+        window_ns = int(self.cfg.ins.align_window_s * 1e9)
+        if self.use_imu and not final and not self.hold.full() and items[-1][1] < t0 + window_ns:
             return  # the alignment window is not held yet
         yaw, yaw_known = 0.0, True
         if self.cfg.initial_yaw_deg is not None:
@@ -479,8 +481,8 @@ class GpsSlamRun:
                       yaw: float, lever: np.ndarray | None = None,
                       clock: tuple[float, float] | None = None,
                       lat_alt: tuple[float, float] = (0.0, 0.0)) -> None:
-        """The filter at ``t0_ns``: the antenna (or, without GPS, the body origin) at ``p_ant``, roll,
-        pitch and gyro bias from the IMU's first ``align_window_s``, heading ``yaw``."""
+        """The filter at ``t0_ns``: the antenna (or, without GPS, the body origin) at ``p_ant``,
+        roll, pitch and gyro bias from the IMU's first ``align_window_s``, heading ``yaw``."""
         cfg = self.cfg
         if self.ltp is None:
             raise PipelineError("gps-slam: gnss=none needs --origin LAT,LON,ALT (where the "
