@@ -484,9 +484,7 @@ class GpsSlamRun:
         """The filter at ``t0_ns``: the antenna (or, without GPS, the body origin) at ``p_ant``,
         roll, pitch and gyro bias from the IMU's first ``align_window_s``, heading ``yaw``."""
         cfg = self.cfg
-        if self.ltp is None:
-            raise PipelineError("gps-slam: gnss=none needs --origin LAT,LON,ALT (where the "
-                                "robot starts)")
+        assert self.ltp is not None  # a fix's frame, or --origin (make_runner needs it without GPS)
         imu = [(t, rec) for role, t, rec in items if role == "imu" and self.use_imu
                and t <= t0_ns + int(cfg.ins.align_window_s * 1e9)]
         roll = pitch = 0.0

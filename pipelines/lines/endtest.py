@@ -42,6 +42,8 @@ def frames_to_last(dt: np.ndarray, v: np.ndarray, w: np.ndarray) -> np.ndarray:
     sample (the unicycle of eq. 2–4 over each ``dt``: sample k's frame is reached after
     ``dt[k]``)."""
     n = dt.shape[0]
+    if n == 0:
+        return np.zeros((0, 3))
     dth = w * dt
     small = np.abs(dth) < 1e-6
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -52,8 +54,6 @@ def frames_to_last(dt: np.ndarray, v: np.ndarray, w: np.ndarray) -> np.ndarray:
     c0, s0 = np.cos(th[:-1]), np.sin(th[:-1])
     x = np.concatenate([[0.0], np.cumsum(c0 * dx[1:] - s0 * dy[1:])])
     y = np.concatenate([[0.0], np.cumsum(s0 * dx[1:] + c0 * dy[1:])])
-    if n == 0:
-        return np.zeros((0, 3))
     # into the last frame: R(θ_N)ᵀ (p − t_N)
     cN, sN = math.cos(th[-1]), math.sin(th[-1])
     qx, qy = x - x[-1], y - y[-1]

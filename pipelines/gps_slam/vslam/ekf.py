@@ -426,9 +426,6 @@ class VslamEkf:
         """Ids of the bases in the state (:meth:`add_base`), in state order."""
         return tuple(k[1] for k in self._blocks if isinstance(k, tuple))
 
-    def has_base(self, base_id: int) -> bool:
-        return (BASE, int(base_id)) in self._blocks
-
     def base_slice(self, base_id: int) -> slice:
         """State indices of base ``base_id``."""
         try:
@@ -918,8 +915,7 @@ class VslamEkf:
         mean, cov = self.xyz_joint(ids, with_pose=False, lead=bidx)
         K = len(ids)
         m = mean[4:].reshape(K, 3)
-        c, s_ = math.cos(psi), math.sin(psi)
-        Rt = np.array([[c, s_, 0.0], [-s_, c, 0.0], [0.0, 0.0, 1.0]])  # Rz(ψ)ᵀ
+        Rt = rotation_body(psi).T  # Rz(ψ)ᵀ
         local = (m - p) @ Rt.T
         J = np.zeros((3 * K, 4 + 3 * K))
         for k in range(K):
@@ -936,8 +932,7 @@ class VslamEkf:
         ``(m (K, 3), J_B, Rz)``."""
         _, psi, p = self._base_frame(base_id)
         L = np.asarray(points_local, float).reshape(-1, 3)
-        c, s_ = math.cos(psi), math.sin(psi)
-        Rz = np.array([[c, -s_, 0.0], [s_, c, 0.0], [0.0, 0.0, 1.0]])
+        Rz = rotation_body(psi)
         J_B = np.zeros((len(L), 3, 4))
         J_B[:, :, :3] = np.eye(3)
         J_B[:, :, 3] = (L @ Rz.T) @ _E.T  # E Rz m^B
@@ -947,13 +942,19 @@ class VslamEkf:
                     ) -> tuple[np.ndarray, np.ndarray]:
         """Mean ``(K, 3)`` and joint covariance ``(3K, 3K)`` in G of a stored local map:
         ``J_B P_BB J_Bᵀ + Rz C Rzᵀ`` (the base's uncertainty and the map's own)."""
+        pts, C, _ = self._through_base(points_local, cov_local, base_id)
+        return pts, C
+
+    def _through_base(self, points_local: np.ndarray, cov_local: np.ndarray, base_id: int
+                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`stored_in_g`'s mean and covariance, and ``J_B`` stacked ``(3K, 4)``."""
         pts, J_B, Rz = self.local_to_g(points_local, base_id)
         K = len(pts)
         s = self.base_slice(base_id)
         JB = J_B.reshape(3 * K, 4)
         RR = np.kron(np.eye(K), Rz)
         C = _sym(_arr("cov_local", cov_local, (3 * K, 3 * K)))
-        return pts, _sym(JB @ self._P[s, s] @ JB.T + RR @ C @ RR.T)
+        return pts, _sym(JB @ self._P[s, s] @ JB.T + RR @ C @ RR.T), JB
 
     def insert_landmarks_local(self, points_local: np.ndarray, cov_local: np.ndarray,
                                base_id: int, ids: Sequence[int] | None = None) -> np.ndarray:
@@ -963,10 +964,8 @@ class VslamEkf:
         map with the robot through the chain of bases (and the GPS bias) is so part of the
         update that follows: a re-observation corrects the robot relative to ``B``, not to a map
         it takes as independent of itself. ``ids`` as :meth:`insert_landmarks`."""
-        pts, C = self.stored_in_g(points_local, cov_local, base_id)
-        _, J_B, _ = self.local_to_g(points_local, base_id)
-        s = self.base_slice(base_id)
-        cross = J_B.reshape(-1, 4) @ self._P[s, :]
+        pts, C, JB = self._through_base(points_local, cov_local, base_id)
+        cross = JB @ self._P[self.base_slice(base_id), :]
         return self.insert_landmarks(pts, C, ids=ids, cross=cross)
 
     def remove_landmarks(self, ids: Iterable[int]) -> RemovedLandmarks:

@@ -271,10 +271,10 @@ class SubmapManager:
         cand = [i for i in ekf.base_ids if i != self.current.id and i not in self._loaded]
         if not cand:
             return
-        B = np.array([ekf.base(i)[:2] for i in ekf.base_ids])
         ids = list(ekf.base_ids)
+        B = np.array([ekf.base(i)[:2] for i in ids])
         D = np.linalg.norm(B[:, None] - B[None], axis=2) + np.diag(np.full(len(ids), np.inf))
-        gap = {i: float(D[ids.index(i)].min()) for i in cand}
+        gap = dict(zip(ids, D.min(axis=1).tolist()))
         victim = min(cand, key=lambda i: (gap[i], i))
         self._refresh(ekf, self.submaps[victim])
         ekf.remove_base(victim)
@@ -299,9 +299,9 @@ class SubmapManager:
             self._loaded.discard(int(sid))
 
     @staticmethod
-    def _refresh(ekf: VslamEkf, sm: Submap) -> None:
+    def _refresh(ekf: VslamEkf, sm: Submap, landmarks: bool = True) -> None:
         sm.base, sm.base_cov = ekf.base(sm.id), ekf.base_cov(sm.id)
-        if len(sm.landmark_ids):
+        if landmarks and len(sm.landmark_ids):
             sm.landmarks, sm.landmark_cov = ekf.stored_in_g(sm.landmarks_local,
                                                             sm.landmark_cov_local, sm.id)
 
@@ -309,12 +309,8 @@ class SubmapManager:
         """Bring every map's base (and, with ``landmarks``, its stored landmarks in G) up to the
         EKF's current estimate of its base."""
         for sm in self.submaps:
-            if sm.id in self.retired:
-                continue  # as it was when its base left the EKF
-            if landmarks:
-                self._refresh(ekf, sm)
-            else:
-                sm.base, sm.base_cov = ekf.base(sm.id), ekf.base_cov(sm.id)
+            if sm.id not in self.retired:  # else as it was when its base left the EKF
+                self._refresh(ekf, sm, landmarks)
 
     def release(self, ekf: VslamEkf, submap_id: int) -> None:
         """Freeze a fused older map's landmarks back out of the EKF into it."""
