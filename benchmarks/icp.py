@@ -53,6 +53,7 @@ from _measure import (  # benchmarks/_measure.py
 )
 
 SCENARIO = "kinect-circle"
+PARTS = ("kernels", "core", "runs", "steady", "memory")
 LOG_TOPICS = {"depth_image": "/camera/depth/image_raw", "camera_info": "/camera/depth/camera_info",
               "ground_truth": "/mocap/pose", "tf_static": "/tf_static"}
 
@@ -68,16 +69,18 @@ class Plan:
     run_logs: tuple[tuple[str, float], ...]  # (depth size, duration) of the real-time-factor runs
     memory_size: str
     memory_durations_s: tuple[float, float]
+    steady_logs: tuple[tuple[str, float, float], ...] = ()  # (depth size, short, long duration)
     plots: bool = True  # whole runs write their figures (as a user's run does)
     cold_compile: bool = True  # part 0 with an empty numba cache too
 
 
 FULL = Plan(map_density_per_m2=5000.0, core_size="640x480", core_duration_s=35.0, core_scans=40,
             run_logs=(("160x120", 35.0), ("640x480", 35.0)), memory_size="160x120",
-            memory_durations_s=(20.0, 60.0))
+            memory_durations_s=(20.0, 60.0),
+            steady_logs=(("160x120", 35.0, 105.0), ("640x480", 35.0, 105.0)))
 QUICK = Plan(map_density_per_m2=1000.0, core_size="160x120", core_duration_s=1.0, core_scans=6,
              run_logs=(("160x120", 2.0),), memory_size="160x120", memory_durations_s=(2.0, 4.0),
-             plots=False, cold_compile=False)
+             steady_logs=(("160x120", 2.0, 4.0),), plots=False, cold_compile=False)
 
 # stage -> (module path suffix, function names); cumulative times from cProfile. Where calls
 # nest (the reader's generators), the outermost, i.e. the largest, is taken.
@@ -490,6 +493,34 @@ def run_benchmark(logs: list[tuple[str, float, Path]], work: Path, plots: bool,
     return [r["row"] for r in rows]
 
 
+def steady_benchmark(logs: list[tuple[str, Path, float, Path, float]], work: Path, plots: bool,
+                     repeats: int = 2) -> list[dict[str, Any]]:
+    """Part 2b: a run's fixed cost and its steady rate. Default runs on a short and a long log of
+    one size, alternating, ``repeats`` times each (the fastest kept); with ``wall = fixed + c ·
+    duration``, ``c`` is the wall time per log second once the run is going (the real-time factor
+    of a long log, ``1 / c``) and ``fixed`` what every run pays once: the interpreter and its
+    imports, the map, the figures and the files."""
+    rows = []
+    for size, short, d_short, long_, d_long in logs:
+        walls: dict[float, list[float]] = {d_short: [], d_long: []}
+        scans: dict[float, int] = {}
+        for _ in range(repeats):
+            for d, log in ((d_short, short), (d_long, long_)):
+                doc = _spawn("time", log, work / "runs" / f"{log.stem}_steady", plots)
+                walls[d].append(doc["process_wall_s"])
+                scans[d] = doc["scans"]
+        w_s, w_l = min(walls[d_short]), min(walls[d_long])
+        per_log_s = (w_l - w_s) / (d_long - d_short)
+        rows.append({"depth_size": size, "durations_s": [d_short, d_long], "scans": [scans[d_short], scans[d_long]],
+                     "wall_s": [w_s, w_l], "walls_s": [walls[d_short], walls[d_long]],
+                     "real_time_factor": [d_short / w_s, d_long / w_l],
+                     "fixed_s": w_s - per_log_s * d_short,
+                     "steady_ms_per_scan": (w_l - w_s) / max(scans[d_long] - scans[d_short], 1) * 1e3,
+                     "steady_real_time_factor": 1.0 / per_log_s if per_log_s > 0 else float("inf"),
+                     "load_average_1min": os.getloadavg()[0]})
+    return rows
+
+
 def memory_benchmark(logs: list[tuple[float, Path]], work: Path, plots: bool) -> dict[str, Any]:
     """Part 3: peak RSS and tracemalloc peak of a default run per log length."""
     rows = []
@@ -511,12 +542,16 @@ def memory_benchmark(logs: list[tuple[float, Path]], work: Path, plots: bool) ->
 
 # --- report ----------------------------------------------------------------------------------
 
-def report(doc: dict[str, Any]) -> None:
+
+def _report_kernels(doc: dict[str, Any]) -> None:
     k = doc["kernels"]
     print("0. numba kernels in a fresh interpreter: " + "; ".join(
         f"{label} cache {v['registration_s'] + v['preparation_s']:.1f} s "
         f"(registration {v['registration_s']:.1f} s in the run, preparation {v['preparation_s']:.1f} s "
         "in the scan worker)" for label, v in k.items()) + "\n")
+
+
+def _report_core(doc: dict[str, Any]) -> None:
     c = doc["core"]
     print(f"1. per-scan ICP, {c['pairs_sampled']} pairs, {c['scans']} scans of {c['log']}, map "
           f"{c['map_points']} points; paper: {c['iterations']} fixed iterations; stop: the same "
@@ -553,6 +588,9 @@ def report(doc: dict[str, Any]) -> None:
           f"{c['open3d_per_iteration_ms']:.2f} ms (25- minus 1-iteration call, / 24)")
     print(f"scan preparation (depth image to sampled points) median {c['preprocess_ms']['median']:.1f} ms, "
           f"NumPy reference {c['preprocess_reference_ms']['median']:.1f} ms\n")
+
+
+def _report_runs(doc: dict[str, Any]) -> None:
     print("2. whole `scanloc run` (process wall time; stage shares from a profiled run; "
           f"load average {doc['load_average_1min']:.1f} on {os.cpu_count()} cores)")
     stages = (*STAGES, "other")
@@ -563,6 +601,19 @@ def report(doc: dict[str, Any]) -> None:
             f"{r['real_time_factor_without_plots_est']:.2f}", f"{r['ms_per_scan']:.0f}",
             f"{100 * r['read_decode_alone_fraction']:.0f}",
             *(f"{100 * r['fractions'][s]:.0f}" for s in stages)) for r in doc["runs"]])
+
+
+def _report_steady(doc: dict[str, Any]) -> None:
+    print("2b. fixed cost and steady rate of a default run (fastest of the repeats; "
+          "wall = fixed + duration / steady RTF)")
+    table(("depth", "log s", "scans", "wall s", "RTF", "fixed s", "steady ms/scan", "steady RTF"),
+          [(r["depth_size"], "/".join(f"{d:g}" for d in r["durations_s"]), "/".join(map(str, r["scans"])),
+            "/".join(f"{w:.2f}" for w in r["wall_s"]), "/".join(f"{x:.2f}" for x in r["real_time_factor"]),
+            f"{r['fixed_s']:.2f}", f"{r['steady_ms_per_scan']:.1f}", f"{r['steady_real_time_factor']:.2f}")
+           for r in doc["steady"]])
+
+
+def _report_memory(doc: dict[str, Any]) -> None:
     m = doc["memory"]
     print(f"3. memory of a default run, {doc['plan']['memory_size']}")
     table(("log s", "scans", "max RSS MiB", "end RSS MiB", "tracemalloc peak MiB", "end MiB", "RTF"),
@@ -573,6 +624,13 @@ def report(doc: dict[str, Any]) -> None:
           f"tracemalloc peak {m['tracemalloc_growth_kib_per_scan']:.1f} KiB")
 
 
+def report(doc: dict[str, Any]) -> None:
+    """Print every part the benchmark ran (``--parts``)."""
+    for name in PARTS:
+        if name in doc:
+            globals()[f"_report_{name}"](doc)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="small sizes: a smoke check (< 1 min)")
@@ -580,6 +638,8 @@ def main() -> None:
     ap.add_argument("--work", type=Path, default=Path("bench_out/icp_logs"),
                     help="folder of the simulated logs (reused) and run outputs")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--parts", default=",".join(PARTS),
+                    help=f"comma-separated parts to run (default all: {','.join(PARTS)})")
     ap.add_argument("--compare-with", type=Path, default=None, metavar="DIR",
                     help="also time whole runs with the packages in DIR (an earlier version's "
                          "formats/, pipelines/, scanloc_cli/), alternating with this checkout's")
@@ -606,16 +666,27 @@ def main() -> None:
     def log(size: str, duration: float) -> Path:
         return simulated_log(args.work, size, duration, plan.map_density_per_m2, args.seed)
 
-    kernels = kernels_benchmark(plan.cold_compile)
-    core = core_benchmark(log(plan.core_size, plan.core_duration_s), plan.core_scans, args.seed)
-    runs = run_benchmark([(s, d, log(s, d)) for s, d in plan.run_logs], args.work, plan.plots,
-                         compare_with)
-    memory = memory_benchmark([(d, log(plan.memory_size, d)) for d in plan.memory_durations_s],
-                              args.work, plan.plots)
-    doc = {"benchmark": "icp", "mode": "quick" if args.quick else "full", "plan": asdict(plan),
-           "scenario": SCENARIO, "seed": args.seed, "python": sys.version.split()[0],
-           "compare_with": str(compare_with) if compare_with else None,
-           "kernels": kernels, "core": core, "runs": runs, "memory": memory}
+    parts = [p.strip() for p in args.parts.split(",") if p.strip()]
+    if unknown := sorted(set(parts) - set(PARTS)):
+        ap.error(f"--parts: unknown {', '.join(unknown)}; choose from {', '.join(PARTS)}")
+    doc: dict[str, Any] = {"benchmark": "icp", "mode": "quick" if args.quick else "full",
+                           "plan": asdict(plan), "scenario": SCENARIO, "seed": args.seed,
+                           "python": sys.version.split()[0],
+                           "compare_with": str(compare_with) if compare_with else None}
+    if "kernels" in parts:
+        doc["kernels"] = kernels_benchmark(plan.cold_compile)
+    if "core" in parts:
+        doc["core"] = core_benchmark(log(plan.core_size, plan.core_duration_s), plan.core_scans,
+                                     args.seed)
+    if "runs" in parts:
+        doc["runs"] = run_benchmark([(s, d, log(s, d)) for s, d in plan.run_logs], args.work,
+                                    plan.plots, compare_with)
+    if "steady" in parts:
+        doc["steady"] = steady_benchmark(
+            [(s, log(s, a), a, log(s, b), b) for s, a, b in plan.steady_logs], args.work, plan.plots)
+    if "memory" in parts:
+        doc["memory"] = memory_benchmark(
+            [(d, log(plan.memory_size, d)) for d in plan.memory_durations_s], args.work, plan.plots)
     write_result(doc, args.out, t_start, report)
 
 

@@ -18,6 +18,7 @@ Guarantees:
 
 from __future__ import annotations
 
+import functools
 import os
 import shutil
 import tempfile
@@ -41,13 +42,19 @@ from formats.records import Header
 LogFormat = Literal["mcap", "ros1", "ros2"]
 MCAP_LIBRARY = "scanloc"
 
-ROS1_STORE = get_typestore(Stores.ROS1_NOETIC)
-# noetic's store lacks tf2_msgs; its ROS 1 definition is one line
-ROS1_STORE.register(get_types_from_msg("geometry_msgs/TransformStamped[] transforms",
-                                       "tf2_msgs/msg/TFMessage"))
-ROS2_STORE = get_typestore(Stores.ROS2_HUMBLE)
-for _store in (ROS1_STORE, ROS2_STORE):
-    register_custom_types(_store)  # their definitions go into every log that uses them
+
+
+@functools.cache
+def typestore(ros1: bool) -> Any:
+    """The rosbags type store a log's messages are serialised with (ROS 1 noetic or ROS 2
+    humble, plus the custom types), built on first use: a run imports this module to write its
+    ``result.mcap``, and building the stores costs 0.15 s."""
+    store = get_typestore(Stores.ROS1_NOETIC if ros1 else Stores.ROS2_HUMBLE)
+    if ros1:  # noetic's store lacks tf2_msgs; its ROS 1 definition is one line
+        store.register(get_types_from_msg("geometry_msgs/TransformStamped[] transforms",
+                                          "tf2_msgs/msg/TFMessage"))
+    register_custom_types(store)  # their definitions go into every log that uses them
+    return store
 
 
 def ros1_name(msgtype: str) -> str:
@@ -59,7 +66,7 @@ def ros1_name(msgtype: str) -> str:
 class _McapBackend:
     def __init__(self, path: Path, *, encoding: str, compression: bool) -> None:
         self._ros1 = encoding == "ros1"
-        self._store = ROS1_STORE if self._ros1 else ROS2_STORE
+        self._store = typestore(self._ros1)
         self._file = path.open("wb")
         self._writer = McapWriter(
             self._file,
@@ -106,7 +113,7 @@ class _BagBackend:
     """rosbags ROS 1 or ROS 2 writer."""
 
     def __init__(self, path: Path, *, ros2: bool, storage: str, compression: bool) -> None:
-        self._store = ROS2_STORE if ros2 else ROS1_STORE
+        self._store = typestore(not ros2)
         self._ros2 = ros2
         if ros2:
             plugin = StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3
@@ -184,7 +191,7 @@ class LogWriter:
     def _store(self) -> Any:
         ros1 = self.format == "ros1" or (self.format == "mcap"
                                           and self._options["mcap_encoding"] == "ros1")
-        return ROS1_STORE if ros1 else ROS2_STORE
+        return typestore(ros1)
 
     def open(self) -> LogWriter:
         parent = self.path.parent

@@ -14,6 +14,7 @@ helpers say so.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import numpy as np
@@ -34,16 +35,27 @@ def vee(S: np.ndarray) -> np.ndarray:
 
 
 def so3_exp(phi: np.ndarray) -> np.ndarray:
-    """Rotation matrix ``exp(S(phi))`` (Rodrigues), ``(3,) rad -> (3, 3)``."""
-    phi = np.asarray(phi, dtype=np.float64)
-    theta = float(np.linalg.norm(phi))
-    K = hat(phi)
+    """Rotation matrix ``exp(S(phi))`` (Rodrigues), ``(3,) rad -> (3, 3)``:
+    ``I + a S + b S²`` with ``a = sin θ / θ``, ``b = (1 − cos θ) / θ²``, written out per entry
+    (``S² = φφᵀ − θ² I``): the filters call it at the odometry rate, where NumPy's per-call
+    overhead on 3×3 products was most of the cost."""
+    x, y, z = float(phi[0]), float(phi[1]), float(phi[2])
+    theta = math.sqrt(x * x + y * y + z * z)
     if theta < _SMALL_ANGLE_RAD:
-        # Taylor: I + K + K²/2 (error O(θ³) ≈ 1e-18)
-        return np.eye(3) + K + 0.5 * K @ K
-    a = np.sin(theta) / theta
-    b = (1.0 - np.cos(theta)) / theta**2
-    return np.eye(3) + a * K + b * K @ K
+        a, b = 1.0, 0.5  # Taylor: I + S + S²/2 (error O(θ³) ≈ 1e-18)
+    else:
+        a = math.sin(theta) / theta
+        b = (1.0 - math.cos(theta)) / (theta * theta)
+    return _rodrigues(x, y, z, a, b)
+
+
+def _rodrigues(x: float, y: float, z: float, a: float, b: float) -> np.ndarray:
+    """``I + a S(φ) + b S(φ)²`` for ``φ = (x, y, z)``."""
+    xy, xz, yz = x * y, x * z, y * z
+    xx, yy, zz = x * x, y * y, z * z
+    return np.array([[1.0 - b * (yy + zz), b * xy - a * z, b * xz + a * y],
+                     [b * xy + a * z, 1.0 - b * (xx + zz), b * yz - a * x],
+                     [b * xz - a * y, b * yz + a * x, 1.0 - b * (xx + yy)]])
 
 
 def so3_log(R: np.ndarray) -> np.ndarray:
@@ -52,36 +64,38 @@ def so3_log(R: np.ndarray) -> np.ndarray:
     Handles the small-angle case (series) and angles near π (axis from the symmetric part).
     """
     R = np.asarray(R, dtype=np.float64)
-    cos_theta = float(np.clip(0.5 * (np.trace(R) - 1.0), -1.0, 1.0))
-    w = vee(R - R.T)  # = 2 sin θ · axis; S⁻¹(π(R)) = w / 2 (paper's projection)
-    sin_theta = 0.5 * float(np.linalg.norm(w))
-    theta = float(np.arctan2(sin_theta, cos_theta))
+    cos_theta = min(max(0.5 * (float(R[0, 0] + R[1, 1] + R[2, 2]) - 1.0), -1.0), 1.0)
+    # w = 2 sin θ · axis; S⁻¹(π(R)) = w / 2 (paper's projection)
+    w0, w1, w2 = float(R[2, 1] - R[1, 2]), float(R[0, 2] - R[2, 0]), float(R[1, 0] - R[0, 1])
+    sin_theta = 0.5 * math.sqrt(w0 * w0 + w1 * w1 + w2 * w2)
+    theta = math.atan2(sin_theta, cos_theta)
     if theta < _SMALL_ANGLE_RAD:
-        return 0.5 * w * (1.0 + theta**2 / 6.0)
-    if np.pi - theta > 1e-3:
-        return theta / (2.0 * sin_theta) * w
+        f = 0.5 * (1.0 + theta * theta / 6.0)
+        return np.array([f * w0, f * w1, f * w2])
+    if math.pi - theta > 1e-3:
+        f = theta / (2.0 * sin_theta)
+        return np.array([f * w0, f * w1, f * w2])
     # Near π: sym(R) = cos θ I + (1 - cos θ) a aᵀ; take the axis from its largest diagonal entry.
     B = (0.5 * (R + R.T) - cos_theta * np.eye(3)) / (1.0 - cos_theta)
     k = int(np.argmax(np.diag(B)))
     axis = B[:, k] / np.sqrt(max(B[k, k], 1e-300))
     axis /= np.linalg.norm(axis)
-    if np.dot(axis, w) < 0.0:  # pick the sign consistent with the (tiny) antisymmetric part
+    if axis[0] * w0 + axis[1] * w1 + axis[2] * w2 < 0.0:  # the sign of the tiny antisymmetric part
         axis = -axis
     return theta * axis
 
 
 def so3_right_jacobian(phi: np.ndarray) -> np.ndarray:
-    """Right Jacobian J_r(phi) of SO(3): ``exp(phi + d) ≈ exp(phi) exp(J_r(phi) d)``."""
-    phi = np.asarray(phi, dtype=np.float64)
-    theta = float(np.linalg.norm(phi))
-    K = hat(phi)
+    """Right Jacobian J_r(phi) of SO(3): ``exp(phi + d) ≈ exp(phi) exp(J_r(phi) d)``;
+    ``I − c S + d S²`` with ``c = (1 − cos θ) / θ²``, ``d = (θ − sin θ) / θ³``."""
+    x, y, z = float(phi[0]), float(phi[1]), float(phi[2])
+    theta = math.sqrt(x * x + y * y + z * z)
     if theta < _SMALL_ANGLE_RAD:
-        return np.eye(3) - 0.5 * K + K @ K / 6.0
-    return (
-        np.eye(3)
-        - (1.0 - np.cos(theta)) / theta**2 * K
-        + (theta - np.sin(theta)) / theta**3 * K @ K
-    )
+        c, d = 0.5, 1.0 / 6.0
+    else:
+        c = (1.0 - math.cos(theta)) / (theta * theta)
+        d = (theta - math.sin(theta)) / (theta * theta * theta)
+    return _rodrigues(x, y, z, -c, d)
 
 
 def so3_left_jacobian(phi: np.ndarray) -> np.ndarray:
@@ -104,10 +118,27 @@ def pose_inv(T: np.ndarray) -> np.ndarray:
 
 
 def se3_exp(xi: np.ndarray) -> np.ndarray:
-    """``exp`` of a twist ``xi = (phi, rho)`` ``(6,)`` -> 4x4 matrix ``[[exp(phi), V rho], [0, 1]]``."""
-    xi = np.asarray(xi, dtype=np.float64)
-    phi, rho = xi[:3], xi[3:]
-    return pose(so3_exp(phi), so3_left_jacobian(phi) @ rho)
+    """``exp`` of a twist ``xi = (phi, rho)`` ``(6,)`` -> 4x4 matrix ``[[exp(phi), V rho], [0, 1]]``
+    (``V = J_l(phi)``)."""
+    x, y, z = float(xi[0]), float(xi[1]), float(xi[2])
+    theta = math.sqrt(x * x + y * y + z * z)
+    if theta < _SMALL_ANGLE_RAD:
+        a, b, d = 1.0, 0.5, 1.0 / 6.0
+    else:
+        sin_t, cos_t = math.sin(theta), math.cos(theta)
+        a, b = sin_t / theta, (1.0 - cos_t) / (theta * theta)
+        d = (theta - sin_t) / (theta * theta * theta)
+    xy, xz, yz = x * y, x * z, y * z
+    xx, yy, zz = x * x, y * y, z * z
+    r0, r1, r2 = float(xi[3]), float(xi[4]), float(xi[5])
+    # V = J_l(phi) = I + b S + d S² (the ``_rodrigues`` form with (b, d)), times rho
+    t0 = (1.0 - d * (yy + zz)) * r0 + (d * xy - b * z) * r1 + (d * xz + b * y) * r2
+    t1 = (d * xy + b * z) * r0 + (1.0 - d * (xx + zz)) * r1 + (d * yz - b * x) * r2
+    t2 = (d * xz - b * y) * r0 + (d * yz + b * x) * r1 + (1.0 - d * (xx + yy)) * r2
+    return np.array([[1.0 - b * (yy + zz), b * xy - a * z, b * xz + a * y, t0],
+                     [b * xy + a * z, 1.0 - b * (xx + zz), b * yz - a * x, t1],
+                     [b * xz - a * y, b * yz + a * x, 1.0 - b * (xx + yy), t2],
+                     [0.0, 0.0, 0.0, 1.0]])
 
 
 def se3_log(T: np.ndarray) -> np.ndarray:
@@ -186,7 +217,21 @@ def matrix_to_quat(R: np.ndarray) -> np.ndarray:
 
 
 def project_to_so3(M: np.ndarray) -> np.ndarray:
-    """Nearest rotation matrix to ``M`` ``(3, 3)`` in Frobenius norm (SVD)."""
+    """Nearest rotation matrix to ``M`` ``(3, 3)`` in Frobenius norm (SVD).
+
+    A matrix within 1e-6 of orthogonal (a product of rotations, re-projected after every filter
+    step) takes one Newton–Schulz step of the polar factor instead, ``M (3 I − MᵀM) / 2``, whose
+    error is O(ε²) < 1e-12 of the SVD's answer, at a tenth of its cost.
+    """
+    M = np.asarray(M, dtype=np.float64)
+    E = M.T @ M
+    E[0, 0] -= 1.0
+    E[1, 1] -= 1.0
+    E[2, 2] -= 1.0
+    (a, b, c), (d, e, f), (g, h, i) = M.tolist()
+    if (max(map(abs, E.flat)) < 1e-6
+            and a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g) > 0.0):
+        return M - 0.5 * (M @ E)
     U, _, Vt = np.linalg.svd(M)
     D = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))])
     return U @ D @ Vt

@@ -21,7 +21,6 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.stats import chi2
 
 from formats.errors import ConfigError, PipelineError
 from pipelines import lie
@@ -422,6 +421,8 @@ class IcpLocalizer:
         gate = self.cfg.innovation_gate
         if gate is None:
             return False
+        from scipy.stats import chi2  # 0.8 s to import: only runs that gate pay it
+
         nis, dof = f.nis(meas.R_y, meas.p_y, **noise)
         return dof > 0 and nis > float(chi2.ppf(gate, dof))
 

@@ -4,14 +4,17 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from functools import cached_property
+from typing import TYPE_CHECKING
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from formats.errors import PipelineError
 from pipelines import lie
 from pipelines.icp import kernels
 from pipelines.icp.preprocess import voxel_downsample
+
+if TYPE_CHECKING:  # SciPy's tree serves the NumPy reference only: imported when first built
+    from scipy.spatial import cKDTree
 
 KDTREE_LEAF_SIZE = 16  # measured on a 314 000-point map: builds faster than 8, searches as fast
 
@@ -69,6 +72,8 @@ class IcpMap:
     def tree(self) -> cKDTree:
         """SciPy's ``cKDTree`` over ``points``, built on first use (the NumPy reference path of
         registration and :meth:`novel_mask` searches it)."""
+        from scipy.spatial import cKDTree
+
         return cKDTree(self.points, balanced_tree=False, compact_nodes=False)
 
     @classmethod

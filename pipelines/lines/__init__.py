@@ -9,15 +9,22 @@ Public API: :class:`~pipelines.lines.config.LinesConfig`,
 :mod:`pipelines.lines.bootstrap`. See ``docs/lines.md``.
 """
 
-from pipelines.lines.config import LinesConfig
-from pipelines.lines.tracker import (
-    LineTracker,
-    ScanRecord,
-    ScanReport,
-    ScanSamples,
-    SensorGeometry,
-    TrackEvent,
-)
+from __future__ import annotations
 
-__all__ = ["LineTracker", "LinesConfig", "ScanRecord", "ScanReport", "ScanSamples",
-           "SensorGeometry", "TrackEvent"]
+import importlib
+from typing import Any
+
+# Imported on first use (PEP 562): the tracker pulls in numba, and every ``scanloc`` command
+# imports this package through the registry's spec.
+_HOME = {"LinesConfig": "pipelines.lines.config", "LineTracker": "pipelines.lines.tracker",
+         "ScanRecord": "pipelines.lines.tracker", "ScanReport": "pipelines.lines.tracker",
+         "ScanSamples": "pipelines.lines.tracker", "SensorGeometry": "pipelines.lines.tracker",
+         "TrackEvent": "pipelines.lines.tracker"}
+
+__all__ = sorted(_HOME)
+
+
+def __getattr__(name: str) -> Any:
+    if name not in _HOME:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    return getattr(importlib.import_module(_HOME[name]), name)

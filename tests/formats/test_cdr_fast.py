@@ -23,7 +23,7 @@ from formats import records as r
 from formats.decode import DECODERS, DecodeError
 from formats.errors import LogFormatError
 from formats.logreader import MCAP_PAYLOAD_ERRORS, open_log
-from formats.logwriter import ROS2_STORE, LogWriter
+from formats.logwriter import LogWriter, typestore
 
 REPO = Path(__file__).resolve().parents[2]
 SCAN, IMU, ODOM = "sensor_msgs/msg/LaserScan", "sensor_msgs/msg/Imu", "nav_msgs/msg/Odometry"
@@ -37,7 +37,7 @@ F32_FIELDS = {"ranges", "intensities"}  # the float32[] fields; every other arra
 
 def standard_text(msgtype: str) -> str:
     """The definition the project's writer stores (rosbags' ROS 2 Humble store)."""
-    return ROS2_STORE.generate_msgdef(msgtype, ros_version=2)[0]
+    return typestore(False).generate_msgdef(msgtype, ros_version=2)[0]
 
 
 # --- messages as mcap_ros2's writer takes them ---------------------------------------------------
