@@ -494,30 +494,38 @@ def run_benchmark(logs: list[tuple[str, float, Path]], work: Path, plots: bool,
 
 
 def steady_benchmark(logs: list[tuple[str, Path, float, Path, float]], work: Path, plots: bool,
-                     repeats: int = 2) -> list[dict[str, Any]]:
+                     compare_with: Path | None = None, repeats: int = 2) -> list[dict[str, Any]]:
     """Part 2b: a run's fixed cost and its steady rate. Default runs on a short and a long log of
-    one size, alternating, ``repeats`` times each (the fastest kept); with ``wall = fixed + c ·
-    duration``, ``c`` is the wall time per log second once the run is going (the real-time factor
-    of a long log, ``1 / c``) and ``fixed`` what every run pays once: the interpreter and its
-    imports, the map, the figures and the files."""
+    one size, alternating (and alternating with ``compare_with``'s code), ``repeats`` times each,
+    the fastest kept; with ``wall = fixed + c · duration``, ``c`` is the wall time per log second
+    once the run is going (the real-time factor of a long log, ``1 / c``) and ``fixed`` what every
+    run pays once: the interpreter and its imports, the map, the figures and the files."""
+    versions: list[tuple[str, Path | None]] = [("current", None)]
+    if compare_with is not None:
+        versions.append(("compared", compare_with))
     rows = []
     for size, short, d_short, long_, d_long in logs:
-        walls: dict[float, list[float]] = {d_short: [], d_long: []}
+        walls = {(v, d): [] for v, _ in versions for d in (d_short, d_long)}
         scans: dict[float, int] = {}
         for _ in range(repeats):
             for d, log in ((d_short, short), (d_long, long_)):
-                doc = _spawn("time", log, work / "runs" / f"{log.stem}_steady", plots)
-                walls[d].append(doc["process_wall_s"])
-                scans[d] = doc["scans"]
-        w_s, w_l = min(walls[d_short]), min(walls[d_long])
-        per_log_s = (w_l - w_s) / (d_long - d_short)
-        rows.append({"depth_size": size, "durations_s": [d_short, d_long], "scans": [scans[d_short], scans[d_long]],
-                     "wall_s": [w_s, w_l], "walls_s": [walls[d_short], walls[d_long]],
-                     "real_time_factor": [d_short / w_s, d_long / w_l],
-                     "fixed_s": w_s - per_log_s * d_short,
-                     "steady_ms_per_scan": (w_l - w_s) / max(scans[d_long] - scans[d_short], 1) * 1e3,
-                     "steady_real_time_factor": 1.0 / per_log_s if per_log_s > 0 else float("inf"),
-                     "load_average_1min": os.getloadavg()[0]})
+                for version, code in versions:
+                    doc = _spawn("time", log, work / "runs" / f"{log.stem}_steady_{version}", plots,
+                                 code=code)
+                    walls[(version, d)].append(doc["process_wall_s"])
+                    scans[d] = doc["scans"]
+        for version, _ in versions:
+            w_s, w_l = min(walls[(version, d_short)]), min(walls[(version, d_long)])
+            per_log_s = (w_l - w_s) / (d_long - d_short)
+            rows.append({
+                "depth_size": size, "code": version, "durations_s": [d_short, d_long],
+                "scans": [scans[d_short], scans[d_long]], "wall_s": [w_s, w_l],
+                "walls_s": [walls[(version, d_short)], walls[(version, d_long)]],
+                "real_time_factor": [d_short / w_s, d_long / w_l],
+                "fixed_s": w_s - per_log_s * d_short,
+                "steady_ms_per_scan": (w_l - w_s) / max(scans[d_long] - scans[d_short], 1) * 1e3,
+                "steady_real_time_factor": 1.0 / per_log_s if per_log_s > 0 else float("inf"),
+                "load_average_1min": os.getloadavg()[0]})
     return rows
 
 
@@ -606,8 +614,8 @@ def _report_runs(doc: dict[str, Any]) -> None:
 def _report_steady(doc: dict[str, Any]) -> None:
     print("2b. fixed cost and steady rate of a default run (fastest of the repeats; "
           "wall = fixed + duration / steady RTF)")
-    table(("depth", "log s", "scans", "wall s", "RTF", "fixed s", "steady ms/scan", "steady RTF"),
-          [(r["depth_size"], "/".join(f"{d:g}" for d in r["durations_s"]), "/".join(map(str, r["scans"])),
+    table(("depth", "code", "log s", "scans", "wall s", "RTF", "fixed s", "steady ms/scan", "steady RTF"),
+          [(r["depth_size"], r["code"], "/".join(f"{d:g}" for d in r["durations_s"]), "/".join(map(str, r["scans"])),
             "/".join(f"{w:.2f}" for w in r["wall_s"]), "/".join(f"{x:.2f}" for x in r["real_time_factor"]),
             f"{r['fixed_s']:.2f}", f"{r['steady_ms_per_scan']:.1f}", f"{r['steady_real_time_factor']:.2f}")
            for r in doc["steady"]])
@@ -683,7 +691,8 @@ def main() -> None:
                                     plan.plots, compare_with)
     if "steady" in parts:
         doc["steady"] = steady_benchmark(
-            [(s, log(s, a), a, log(s, b), b) for s, a, b in plan.steady_logs], args.work, plan.plots)
+            [(s, log(s, a), a, log(s, b), b) for s, a, b in plan.steady_logs], args.work, plan.plots,
+            compare_with)
     if "memory" in parts:
         doc["memory"] = memory_benchmark(
             [(d, log(plan.memory_size, d)) for d in plan.memory_durations_s], args.work, plan.plots)

@@ -21,14 +21,17 @@ def _fork_available() -> bool:
     return sys.platform.startswith("linux") and (os.cpu_count() or 1) > 1
 
 
-def run_jobs(jobs: Sequence[Job]) -> list[Path]:
+def run_jobs(jobs: Sequence[Job], alongside: Callable[[], None] | None = None) -> list[Path]:
     """Run ``jobs`` (each returns the paths it wrote) and return all paths, in job order.
 
-    The first job runs in a forked child while this process runs the others. An exception in the
-    child is raised here as a ``RuntimeError`` naming it (the child's own traceback is lost, as
-    it would be a bug: rerun with one core, ``taskset -c 0``, to see it).
+    The first job runs in a forked child while this process runs ``alongside`` (other work of
+    the caller's, e.g. writing files: it overlaps the child's figure) and then the other jobs. An
+    exception in the child is raised here as a ``RuntimeError`` naming it (the child's own
+    traceback is lost, as it would be a bug: rerun with one core, ``taskset -c 0``, to see it).
     """
     if len(jobs) < 2 or not _fork_available():
+        if alongside is not None:
+            alongside()
         return [p for job in jobs for p in job()]
     ctx = multiprocessing.get_context("fork")
     recv, send = ctx.Pipe(duplex=False)
@@ -36,6 +39,8 @@ def run_jobs(jobs: Sequence[Job]) -> list[Path]:
     child.start()
     send.close()
     try:
+        if alongside is not None:
+            alongside()
         rest = [p for job in jobs[1:] for p in job()]
         try:
             status, payload = recv.recv()

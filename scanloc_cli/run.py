@@ -360,17 +360,23 @@ def write_outputs(out_dir: Path, spec: registry.PipelineSpec, result: registry.R
             written.append(f"covariance_{name}.npz")
     own, own_plot_jobs = spec.write_extra(out_dir, result, plots, ground_truth)
     written += own
-    if ground_truth is not None:
-        write_tum(out_dir / "ground_truth.tum", ground_truth)
-        written.append("ground_truth.tum")
-    write_result_mcap(out_dir / "result.mcap", trajs, frame_id=result.world_frame,
-                      geo_tracks=result.geo_tracks or None,
-                      extra_streams=result.extra_streams or None)
-    atomic_write_text(out_dir / "config.toml", dump_config(cfg, "toml"))
-    written += ["result.mcap", "config.toml"]
+
+    def common_files() -> None:  # written while the first figures render in another process
+        if ground_truth is not None:
+            write_tum(out_dir / "ground_truth.tum", ground_truth)
+            written.append("ground_truth.tum")
+        write_result_mcap(out_dir / "result.mcap", trajs, frame_id=result.world_frame,
+                          geo_tracks=result.geo_tracks or None,
+                          extra_streams=result.extra_streams or None)
+        atomic_write_text(out_dir / "config.toml", dump_config(cfg, "toml"))
+        written.extend(["result.mcap", "config.toml"])
+
     if plots and any(len(t) for t in trajs.values()):
         written += [str(p.relative_to(out_dir)) for p in
-                    write_plots(out_dir / "plots", ground_truth, trajs, plots, own_plot_jobs)]
+                    write_plots(out_dir / "plots", ground_truth, trajs, plots, own_plot_jobs,
+                                alongside=common_files)]
+    else:
+        common_files()
     extra = dict(extra, outputs=sorted(written + ["manifest.json"]))
     manifest = build_manifest(input_path=log_path, pipeline=spec.name, config=config_to_dict(cfg),
                               topic_stats=stats, wall_time_s=wall_time_s, extra=extra,
@@ -379,10 +385,12 @@ def write_outputs(out_dir: Path, spec: registry.PipelineSpec, result: registry.R
 
 
 def write_plots(plot_dir: Path, ground_truth: Any, trajs: dict, formats: tuple[str, ...],
-                own_jobs: list[Callable[[], list[Path]]]) -> list[Path]:
+                own_jobs: list[Callable[[], list[Path]]],
+                alongside: Callable[[], None] | None = None) -> list[Path]:
     """The common pose figures and the pipeline's own, rendered on two cores
-    (``scanloc_cli.parallel``): the overhead view and the pipeline's first figure in one
-    process, its other figures and the time series in the other."""
+    (``scanloc_cli.parallel``): the overhead view, the pipeline's first figure and x/y/z against
+    time in one process; ``alongside`` (the other outputs), the pipeline's other figures and
+    roll/pitch/yaw in this one (measured on ICP runs: the two take about as long)."""
     from formats.plots.common import plot_poses
     from scanloc_cli.parallel import run_jobs
 
@@ -391,11 +399,11 @@ def write_plots(plot_dir: Path, ground_truth: Any, trajs: dict, formats: tuple[s
 
     def first_half() -> list[Path]:
         written = plot_poses(plot_dir, ground_truth, named, formats, views=("trajectories_xy",))
-        return written + [p for job in own_jobs[:1] for p in job()]
+        written += [p for job in own_jobs[:1] for p in job()]
+        return written + plot_poses(plot_dir, ground_truth, named, formats, views=("xyz_time",))
 
     def second_half() -> list[Path]:
         written = [p for job in own_jobs[1:] for p in job()]
-        return written + plot_poses(plot_dir, ground_truth, named, formats,
-                                    views=("xyz_time", "rpy_time"))
+        return written + plot_poses(plot_dir, ground_truth, named, formats, views=("rpy_time",))
 
-    return run_jobs([first_half, second_half])
+    return run_jobs([first_half, second_half], alongside=alongside)

@@ -41,3 +41,29 @@ def test_a_failing_local_job_stops_the_child(tmp_path: Path) -> None:
 
     with pytest.raises(KeyError):
         run_jobs([_writer(tmp_path / "a.txt", "a"), broken])
+
+
+def test_alongside_runs_here_before_this_process_s_jobs(tmp_path: Path) -> None:
+    order: list[str] = []
+
+    def alongside() -> None:
+        order.append(f"alongside {os.getpid()}")
+
+    def local() -> list[Path]:
+        order.append(f"local {os.getpid()}")
+        return []
+
+    run_jobs([_writer(tmp_path / "a.txt", "a"), local], alongside=alongside)
+    assert order == [f"alongside {os.getpid()}", f"local {os.getpid()}"]
+    run_jobs([local], alongside=alongside)  # no child: still before the jobs
+    assert order[2:] == [f"alongside {os.getpid()}", f"local {os.getpid()}"]
+
+
+def test_a_failing_alongside_stops_the_child_and_is_raised(tmp_path: Path) -> None:
+    def broken() -> None:
+        raise OSError("disk full")
+
+    with pytest.raises(OSError, match="disk full"):
+        run_jobs([_writer(tmp_path / "a.txt", "a"), _writer(tmp_path / "b.txt", "b")],
+                 alongside=broken)
+    assert not (tmp_path / "b.txt").exists()  # this process's jobs did not run after it
