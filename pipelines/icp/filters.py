@@ -54,7 +54,7 @@ class UpdateRecord:
 
 def _check(name: str, value: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
     arr = np.asarray(value, dtype=np.float64)
-    if arr.shape != shape or not np.all(np.isfinite(arr)):
+    if arr.shape != shape or not np.isfinite(arr).all():
         raise PipelineError(f"filter {name}: expected finite array of shape {shape}, got {arr.shape}")
     return arr
 
