@@ -44,6 +44,10 @@ FILTERS = ("iekf", "mekf")
 ODOMETRY_SOURCES = ("auto", "wheel_encoders", "odom", "none")
 
 
+# the optical frame (z forward, x right) at the body origin: a guess, used when nothing is known
+DEFAULT_CAMERA_XYZ_RPY = (0.0, 0.0, 0.0, -np.pi / 2, 0.0, -np.pi / 2)
+
+
 @dataclass(frozen=True)
 class IcpRunConfig:
     """Everything ``scanloc run --pipeline icp`` uses; ``icp`` holds the core's parameters.
@@ -64,7 +68,8 @@ class IcpRunConfig:
             the log's TF does not link ``body_frame`` to the depth frame.
         camera_extrinsic: where ``T_body_sensor`` comes from: ``auto`` (the log's ``/tf_static``
             or ``/tf`` when they link ``body_frame`` to the scans' frame, else ``camera_xyz_rpy``
-            with a note), ``tf`` (the log's TF; an error when it has no such transform) or
+            with a note; left at its default, a guess with no lever arm, it also makes the run
+            ``degraded``), ``tf`` (the log's TF; an error when it has no such transform) or
             ``config`` (``camera_xyz_rpy`` whatever the log holds).
         body_frame: the robot body frame of the extrinsic lookup.
         aggregate_map: add scans with enough novel content to the map (``icp.novelty_*``):
@@ -99,8 +104,7 @@ class IcpRunConfig:
     initial_yaw_error_deg: float = 0.0
     initial_position_error_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
     initial_pose_xyz_rpy: tuple[float, float, float, float, float, float] = (0.0,) * 6
-    camera_xyz_rpy: tuple[float, float, float, float, float, float] = (
-        0.0, 0.0, 0.0, -np.pi / 2, 0.0, -np.pi / 2)
+    camera_xyz_rpy: tuple[float, float, float, float, float, float] = DEFAULT_CAMERA_XYZ_RPY
     camera_extrinsic: str = "auto"
     body_frame: str = "base_link"
     aggregate_map: str = "auto"

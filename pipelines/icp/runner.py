@@ -51,6 +51,7 @@ from pipelines.common.startup import StartHold
 from pipelines.common.wheels import MAX_RATE_RADPS, MAX_SPEED_MPS, wheel_joints
 from pipelines.icp import inputs
 from pipelines.icp.localizer import (
+    DEFAULT_CAMERA_XYZ_RPY,
     FILTERS,
     DiagnosticsTable,
     FilterTrack,
@@ -246,9 +247,14 @@ class IcpRun:
                     f"no transform {self.body_frame} -> {sensor_frame} in the log's TF "
                     f"({self.frames.describe(self.body_frame, sensor_frame)}): {fallback}")
             T = pose_from_xyz_rpy(cfg.camera_xyz_rpy)
-            if self._tf_in_log and cfg.camera_extrinsic == "auto" and sensor_frame:
-                self.degraded.append(f"the log has TF but no transform {self.body_frame} -> "
-                                     f"{sensor_frame}: {fallback}")
+            if cfg.camera_extrinsic == "auto" and tuple(cfg.camera_xyz_rpy) == DEFAULT_CAMERA_XYZ_RPY:
+                # nobody chose this extrinsic: the optical frame at the body origin, no lever arm
+                why = ("the scans have no frame_id" if not sensor_frame else
+                       f"the log's TF has no transform {self.body_frame} -> {sensor_frame}"
+                       if self._tf_in_log else "the log has no TF")
+                self.degraded.append(
+                    f"{why} and camera_xyz_rpy is left at its default (the optical frame at the "
+                    "body origin, no lever arm): publish the transform or set camera_xyz_rpy")
         self._extrinsic = T
         assert self.localizer is not None
         self.localizer.T_body_sensor = T

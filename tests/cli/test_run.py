@@ -692,8 +692,8 @@ def test_tf_without_the_camera_frame_is_a_degraded_run(short_sim, short_dir: Pat
     res = scanloc("run", log, "--pipeline", "icp", "--filter", "iekf", "--no-plots",
                   "--out", tmp_path / "o", "--map", short_dir / "map.ply")
     assert res.exit_code == 0, res.output
-    assert "warning: the log has TF but no transform base_link -> camera_depth_optical_frame" \
-        in res.output
+    assert "warning: the log's TF has no transform base_link -> camera_depth_optical_frame and " \
+        "camera_xyz_rpy is left at its default" in res.output
     m = json.loads((tmp_path / "o" / "manifest.json").read_text())
     assert m["status"] == "degraded" and len(m["degraded"]) == 1 and m["error"] is None
 

@@ -219,9 +219,14 @@ def test_a_late_static_transform_is_waited_for(line_sim) -> None:
 def test_a_transform_that_never_comes_falls_back_with_a_note_or_fails(line_sim) -> None:
     messages, prior_map = line_sim
     no_tf = [m for m in messages if m[0] != "/tf_static"]
-    res = _drive(no_tf, prior_map).result()  # the log has a /tf_static role but no transform
+    run = _drive(no_tf, prior_map)  # the log has a /tf_static role but no transform
+    res = run.result()
     assert any("no transform base_link -> camera_depth_optical_frame in the log's TF" in n
                and "camera_xyz_rpy" in n for n in res.notes)
+    assert any("left at its default" in d for d in run.degraded)  # the default was used
+    chosen = _drive(no_tf, prior_map, cfg=IcpRunConfig(camera_xyz_rpy=(0.1, 0, 0.3, -1.5708, 0,
+                                                                       -1.5708)))
+    assert chosen.result().notes and chosen.degraded == []  # the user's own value: a note only
     with pytest.raises(PipelineError, match="camera_extrinsic=tf"):
         _drive(no_tf, prior_map, cfg=IcpRunConfig(camera_extrinsic="tf")).result()
     run = _drive(messages, prior_map, cfg=IcpRunConfig(camera_extrinsic="config",
@@ -229,6 +234,23 @@ def test_a_transform_that_never_comes_falls_back_with_a_note_or_fails(line_sim) 
     res = run.result()
     np.testing.assert_allclose(run.localizer.T_body_sensor[:3, 3], [0.1, 0, 0])
     assert any("camera_extrinsic=config" in n for n in res.notes)
+
+
+def test_a_log_without_any_tf_and_the_default_extrinsic_is_degraded(line_sim) -> None:
+    """No TF topic at all (common in third-party bags): the default ``camera_xyz_rpy`` is a
+    guess without a lever arm, so the result is marked degraded, naming how to fix it."""
+    messages, prior_map = line_sim
+    roles = {role: topic for topic, role in ROLE_OF.items() if role != "tf_static"}
+    run = IcpRun(IcpRunConfig(), roles=roles, prior_map=prior_map, filters=("iekf",),
+                 frames=FrameTree())
+    for topic, t_ns, rec in messages:
+        if topic != "/tf_static" and ROLE_OF[topic] != "odom":
+            assert run.feed(ROLE_OF[topic], t_ns, rec)
+    res = run.result()
+    assert any(n.startswith("no TF in the log: camera_xyz_rpy") for n in res.notes)
+    assert run.degraded == ["the log has no TF and camera_xyz_rpy is left at its default (the "
+                            "optical frame at the body origin, no lever arm): publish the "
+                            "transform or set camera_xyz_rpy"]
 
 
 def test_inputs_before_the_first_ground_truth_pose_are_not_used(line_sim) -> None:
