@@ -485,6 +485,20 @@ class LinesRun:
                 tf["yaw_rad"] = tf.get("yaw_rad", 0.0) + yaw_l
             mount = cfg.head_mount_frame if mode == "joint" else cfg.head_frame
             missing = f"{body} -> {mount}, {cfg.head_frame} -> {frame or '(no frame id)'}"
+            for T, parent, child in ((T_mount, body, mount), (T_laser, cfg.head_frame, frame)):
+                # the head turns about its mount's z and the beams about the laser's: both
+                # vertical, or the planar model does not hold
+                if T is None:
+                    continue
+                if T[2, 2] < 0.0:
+                    self.degraded.append(
+                        f"{child} is upside down in {parent} (TF: its z axis points down): a "
+                        "turned-over laser on a rotating head is not mirrored; the tracker "
+                        "takes its beams as upright")
+                elif (tilt := math.degrees(math.acos(min(1.0, float(T[2, 2]))))) > MAX_SCAN_TILT_DEG:
+                    self.degraded.append(
+                        f"{child} is tilted {tilt:.1f}° from {parent}'s plane (TF): the tracker "
+                        "takes every beam as horizontal")
         keys = {"l_m": cfg.sensor_l_m, "e_m": cfg.sensor_e_m, "r0_m": cfg.sensor_r0_m,
                 "phi0_rad": cfg.sensor_phi0_rad, "yaw_rad": cfg.sensor_yaw_rad}
         values, source = {}, {}

@@ -267,20 +267,29 @@ def r_traj() -> Any:
                       quat_xyzw=np.tile([0.0, 0.0, 0.0, 1.0], (n, 1)), frame_id="odom")
 
 
+def _sample_messages(roles: dict[str, str]) -> list[tuple[str, int, Any]]:
+    """The sample log's messages of these roles, as ``(topic, t_ns, record)``."""
+    from formats.logreader import open_log
+
+    with open_log(SAMPLE) as log:
+        return [(roles[m.role], m.t_ns, m.record) for m in log.messages(roles)]
+
+
+def _run_variant(tmp_path: Path, msgs: list[tuple[str, int, Any]]) -> dict[str, Any]:
+    """``scanloc run --pipeline lines`` on these messages (exit 0); its manifest."""
+    out = tmp_path / "o"
+    res = scanloc("run", write(tmp_path / "variant.mcap", msgs), "--pipeline", "lines",
+                  "--no-plots", "--out", out)
+    assert res.exit_code == 0, res.output
+    return manifest(out)
+
+
 def test_head_joint_missing_is_degraded_not_a_silent_fixed_scanner(tmp_path: Path) -> None:
     """The sample log without its head joint states: its TF breaks between the mount and the
     head, so the offsets are assumed — the run says so and is ``degraded``, not ``complete``."""
-    from formats.logreader import open_log
-
-    roles = {"scan": "/scan", "odom": "/odom", "ground_truth": "/mocap/pose",
-             "tf_static": "/tf_static"}
-    with open_log(SAMPLE) as log:
-        msgs = [(roles[m.role], m.t_ns, m.record) for m in log.messages(roles)]
-    out = tmp_path / "o"
-    res = scanloc("run", write(tmp_path / "nojoint.mcap", msgs), "--pipeline", "lines",
-                  "--no-plots", "--out", out)
-    assert res.exit_code == 0, res.output
-    m = manifest(out)
+    msgs = _sample_messages({"scan": "/scan", "odom": "/odom", "ground_truth": "/mocap/pose",
+                             "tf_static": "/tf_static"})
+    m = _run_variant(tmp_path, msgs)
     assert m["head"] == "fixed" and m["status"] == "degraded"
     assert any("does not reach the scans' frame" in d and "disconnected" in d
                for d in m["degraded"])
@@ -368,3 +377,23 @@ def test_a_tilted_scan_plane_is_degraded(building_msgs, tmp_path: Path) -> None:
     m = manifest(tmp_path / "o")
     assert m["status"] == "degraded"
     assert any("tilted 20.0°" in d for d in m["degraded"])
+
+
+@pytest.mark.parametrize(("quat_xyzw", "said"), [
+    ([math.sin(math.radians(10.0)), 0.0, 0.0, math.cos(math.radians(10.0))], "tilted 20.0°"),
+    ([1.0, 0.0, 0.0, 0.0], "upside down"),
+])
+def test_a_head_laser_tilted_or_turned_over_is_degraded(tmp_path: Path, quat_xyzw, said) -> None:
+    """The sample log (rotating head, read from its joint states) with ``sensor_head -> laser``
+    rolled 20° or 180°: the planar head model does not hold, and the run says so."""
+    from formats.records import TFMessage
+
+    msgs = _sample_messages({"scan": "/scan", "odom": "/odom", "ground_truth": "/mocap/pose",
+                             "tf_static": "/tf_static", "head_joints": "/sensor_head/joint_states"})
+    msgs = [(topic, t, TFMessage(tuple(
+        dataclasses.replace(tr, quat_xyzw=np.asarray(quat_xyzw, dtype=float))
+        if tr.child_frame_id == "laser" else tr for tr in rec.transforms)))
+        if topic == "/tf_static" else (topic, t, rec) for topic, t, rec in msgs]
+    m = _run_variant(tmp_path, msgs)
+    assert m["head"] == "joint" and m["status"] == "degraded"
+    assert [d for d in m["degraded"] if said in d and "laser" in d], m["degraded"]
