@@ -262,54 +262,12 @@ def moments_integral(xyz: np.ndarray, rows: np.ndarray, cols: np.ndarray, k: int
 
 
 @njit(cache=True)
-def _moments_full(xyz: np.ndarray, rows: np.ndarray, cols: np.ndarray, k: int,
-                  visit: np.ndarray, count: np.ndarray, S: np.ndarray) -> None:
-    """:func:`moments_gathered` of windows known to lie inside the image with only valid points:
-    the same two passes without the validity tests."""
-    W = xyz.shape[1]
-    flat = xyz.reshape(-1)
-    L = 2 * k + 1
-    n = float(L * L)
-    for tt in range(rows.shape[0]):
-        t = visit[tt]
-        first = ((rows[t] - k) * W + cols[t] - k) * 3
-        sx = sy = sz = 0.0
-        for i in range(L):
-            base = first + 3 * W * i
-            for e in range(L):
-                o = base + 3 * e
-                sx += flat[o]
-                sy += flat[o + 1]
-                sz += flat[o + 2]
-        mx, my, mz = sx / n, sy / n, sz / n
-        xx = xy = xz = yy = yz = zz = 0.0
-        for i in range(L):
-            base = first + 3 * W * i
-            for e in range(L):
-                o = base + 3 * e
-                dx, dy, dz = flat[o] - mx, flat[o + 1] - my, flat[o + 2] - mz
-                xx += dx * dx
-                xy += dx * dy
-                xz += dx * dz
-                yy += dy * dy
-                yz += dy * dz
-                zz += dz * dz
-        count[t] = n
-        S[0, t], S[1, t], S[2, t] = xx / n, xy / n, xz / n
-        S[3, t], S[4, t], S[5, t] = yy / n, yz / n, zz / n
-
-
-@njit(cache=True)
-def moments_gathered(xyz: np.ndarray, rows: np.ndarray, cols: np.ndarray, k: int,
-                     full: bool = False) -> tuple[np.ndarray, np.ndarray]:
+def moments_gathered(xyz: np.ndarray, rows: np.ndarray, cols: np.ndarray, k: int
+                     ) -> tuple[np.ndarray, np.ndarray]:
     """Valid-point count ``(M,)`` and covariance components ``(6, M)`` of the windows at
     ``rows, cols`` (clipped at the border), two-pass as ``preprocess._window_cov_gathered``:
     centred on the window mean before the products (the sums run in window order rather than
     NumPy's pairwise order, so the two agree to rounding: within 4e-15 of the window's trace).
-
-    ``full``: the caller promises that every window lies inside the image and holds no invalid
-    point (``surface_points``' candidates: edge-free at a radius of at least ``k``); the sums
-    then skip the validity tests (the same sums, so the same result).
     """
     H, W = xyz.shape[0], xyz.shape[1]
     m = rows.shape[0]
@@ -317,9 +275,6 @@ def moments_gathered(xyz: np.ndarray, rows: np.ndarray, cols: np.ndarray, k: int
     S = np.empty((6, m))
     # windows row by row: neighbouring windows share cache lines (the same sums either way)
     visit = _counting_order(np.minimum(np.maximum(rows, 0), H - 1), H)
-    if full:
-        _moments_full(xyz, rows, cols, k, visit, count, S)
-        return count, S
     buf = np.empty(((2 * k + 1) ** 2, 3))
     for tt in range(m):
         t = visit[tt]

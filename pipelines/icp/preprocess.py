@@ -153,7 +153,7 @@ def _edge_mask_from_range(
 
 def organized_normals(
     xyz: np.ndarray, rows: np.ndarray, cols: np.ndarray, radius_px: int, min_points: int,
-    *, compiled: bool = True, full_windows: bool = False,
+    *, compiled: bool = True,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Unit normals at selected pixels by a least-squares plane fit over a pixel window.
 
@@ -169,9 +169,6 @@ def organized_normals(
         radius_px: window half-size.
         min_points: windows with fewer valid points give no normal.
         compiled: the compiled kernels (default) or the NumPy reference.
-        full_windows: every window is known to lie inside the image with only valid points
-            (pixels off a depth-edge mask of radius ``>= radius_px``): the compiled sums skip
-            the validity tests. Wrong if it is not so.
 
     Returns:
         ``normals`` ``(M, 3)`` (zeros where not ok) and ``ok`` ``(M,)`` bool.
@@ -187,7 +184,7 @@ def organized_normals(
         xyz = np.ascontiguousarray(xyz)
         rows, cols = np.ascontiguousarray(rows), np.ascontiguousarray(cols)
         if gather:
-            count, S = kernels.moments_gathered(xyz, rows, cols, k, bool(full_windows))
+            count, S = kernels.moments_gathered(xyz, rows, cols, k)
         else:
             count, S = kernels.moments_integral(xyz, rows, cols, k)
         normals, good = kernels.smallest_eigvecs(S)

@@ -151,23 +151,6 @@ def test_window_moments_equal_the_reference(name: str, k: int) -> None:
     assert np.all(np.abs(S - S_ref) <= 4e-15 * trace + 1e-20)
 
 
-@pytest.mark.parametrize("seed", range(3))
-def test_full_window_moments_skip_the_checks_and_change_nothing(seed: int) -> None:
-    xyz = np.ascontiguousarray(scene(seed))
-    cfg = IcpConfig()
-    from scipy import ndimage
-
-    full = ndimage.minimum_filter(np.isfinite(xyz).all(axis=-1), size=7, mode="constant")
-    keep = _reference_keep(xyz, cfg) & full
-    rows, cols = np.nonzero(keep)  # edge- and hole-free at radius 3: every 7x7 window is full
-    assert rows.size > 100
-    n_fast, S_fast = K.moments_gathered(xyz, rows, cols, 3, True)
-    n, S = K.moments_gathered(xyz, rows, cols, 3, False)
-    np.testing.assert_array_equal(n_fast, n)
-    np.testing.assert_array_equal(S_fast, S)
-    np.testing.assert_array_equal(n, np.full(rows.size, 49.0))
-
-
 def test_closed_form_normals_equal_the_reference_bit_for_bit() -> None:
     rng = np.random.default_rng(SEED)
     m = 3000
