@@ -57,7 +57,12 @@ class IcpRunConfig:
         odometry: input source: ``auto`` (wheel encoders, else Odometry twist, else none),
             ``wheel_encoders`` (counts with κ1, κ2), ``odom`` (nav_msgs/Odometry twist) or
             ``none`` (constant-velocity prediction; the manifest says so).
-        use_imu_gyro: replace ω by the IMU gyro when the log has an IMU.
+        use_imu_gyro: replace ω by the IMU gyro when the log has an IMU, rotated into
+            ``body_frame`` by the log's TF to the IMU's frame, else by ``imu_xyz_rpy``; an IMU in
+            another frame without either is taken as aligned with the body when its gravity
+            reading is within ``runner.MAX_IMU_TILT_DEG`` (30°) of its z axis, and its gyro is not used
+            otherwise (a note says which; ``counts.gyro_samples_not_used``).
+        imu_xyz_rpy: ``T_body_imu`` (m, rad) of an IMU whose frame the log's TF does not reach.
         prealign: ``shared`` or ``per_filter`` (see the module docstring).
         initial_sigma_rot_rad / initial_sigma_yaw_rad / initial_sigma_pos_m: initial 1σ of the
             filters (body frame) on roll/pitch, yaw and position.
@@ -97,6 +102,7 @@ class IcpRunConfig:
     icp: IcpConfig = field(default_factory=IcpConfig)
     odometry: str = "auto"
     use_imu_gyro: bool = True
+    imu_xyz_rpy: tuple[float, float, float, float, float, float] | None = None
     prealign: str = "shared"
     initial_sigma_rot_rad: float = 0.01
     initial_sigma_yaw_rad: float = 0.02
@@ -122,6 +128,7 @@ class IcpRunConfig:
             "icp": rules.Rule("config", cls=IcpConfig),
             "odometry": rules.choice(*ODOMETRY_SOURCES),
             "use_imu_gyro": rules.Rule("bool"),
+            "imu_xyz_rpy": rules.optional(rules.vector(6)),
             "prealign": rules.choice("shared", "per_filter"),
             "initial_sigma_rot_rad": positive,
             "initial_sigma_yaw_rad": positive,
@@ -314,7 +321,7 @@ class IcpLocalizer:
         self._primary_noise: IcpCovariance | None = None  # the primary filter's last measurement
         self.counts = {"scans": 0, "scans_used": 0, "scans_degenerate": 0, "scans_too_few_pairs": 0,
                        "map_versions": 0 if prior_map is None else 1, "odometry_steps": 0,
-                       "updates_gated": 0}
+                       "updates_gated": 0, "gyro_samples_not_used": 0}
 
     # --- time propagation -----------------------------------------------------------------
     def _cv_psd(self, dt_s: float = 0.1) -> np.ndarray:

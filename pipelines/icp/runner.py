@@ -33,6 +33,7 @@ its frame — are held (:class:`~pipelines.common.startup.StartHold`, at most
 
 from __future__ import annotations
 
+import math
 import os
 from collections import deque
 from collections.abc import Callable, Iterable, Mapping
@@ -70,6 +71,8 @@ DEPTH_ROLES = ("depth_points", "depth_image")
 ODOMETRY_ROLES = ("wheel_encoders", "odom")
 SCAN_ROLES = ("depth_points", "depth_image")
 START_WAIT_S = 5.0  # message time the run waits for its initial pose or a scan's extrinsic
+MAX_IMU_TILT_DEG = 30.0  # gravity this far off an IMU's z axis: mounted rotated (no TF to it)
+GRAVITY_MPS2 = 9.81
 DEGRADED_SCANS_FRACTION = 0.5  # fewer scans giving a measurement: the result is "degraded"
 
 
@@ -148,6 +151,8 @@ class IcpRun:
         self.rows = rows
         self.notes: list[str] = []
         self.degraded: list[str] = []  # why the result should not be trusted as it is
+        # the IMU's mount in body_frame (None until its first sample; False: its gyro is unused)
+        self._R_body_imu: np.ndarray | bool | None = None
         self.roles_read = tuple(
             k for k in roles if k in (*SCAN_ROLES, "camera_info", "ground_truth")
             or k == self.odometry_source or (k == "imu" and cfg.use_imu_gyro))
@@ -284,9 +289,51 @@ class IcpRun:
             self._apply(t_ns, lambda: loc.on_odometry(t_ns, record.angular, record.linear))
             return True
         if role == "imu":
-            self._apply(t_ns, lambda: loc.on_gyro(t_ns, record.angular_velocity))
+            omega = self._gyro_in_body(record)
+            if omega is None:
+                loc.counts["gyro_samples_not_used"] += 1
+            else:
+                self._apply(t_ns, lambda: loc.on_gyro(t_ns, omega))
             return True
         return False
+
+    def _gyro_in_body(self, imu: r.Imu) -> np.ndarray | None:
+        """The IMU's angular rate in ``body_frame``, or ``None`` when the IMU's mount is unknown
+        and its gravity reading says it is not aligned with the body (its gyro is then not
+        used). The mount is resolved at the first sample: TF, ``imu_xyz_rpy``, or the body's
+        own orientation."""
+        if self._R_body_imu is None:
+            self._R_body_imu = self._imu_mount(imu)
+        if self._R_body_imu is False:
+            return None
+        return self._R_body_imu @ np.asarray(imu.angular_velocity, dtype=np.float64)
+
+    def _imu_mount(self, imu: r.Imu) -> np.ndarray | bool:
+        """``R_body_imu``, or ``False`` for an IMU taken to be mounted rotated."""
+        frame, body = imu.header.frame_id, self.body_frame
+        if not frame or frame == body:
+            return np.eye(3)
+        T = self.frames.lookup(body, frame)
+        if T is not None:
+            return T[:3, :3]
+        if self.cfg.imu_xyz_rpy is not None:
+            self.notes.append(f"IMU orientation in {body} from the configuration: imu_xyz_rpy "
+                              f"{list(self.cfg.imu_xyz_rpy)}")
+            return pose_from_xyz_rpy(self.cfg.imu_xyz_rpy)[:3, :3]
+        f = np.asarray(imu.linear_acceleration, dtype=np.float64)
+        norm = float(np.linalg.norm(f))
+        if np.isfinite(norm) and norm > 0.5 * GRAVITY_MPS2:
+            # a ground robot's specific force points up its body z axis, within its accelerations
+            tilt = math.degrees(math.acos(min(1.0, max(-1.0, f[2] / norm))))
+            if tilt > MAX_IMU_TILT_DEG:
+                self.notes.append(
+                    f"no transform {body} -> {frame} and the IMU's gravity is {tilt:.0f}° off its "
+                    "z axis: it is mounted rotated, so its gyro is not used (publish its "
+                    "transform on /tf_static or set imu_xyz_rpy)")
+                return False
+        self.notes.append(f"no transform {body} -> {frame}: the IMU is taken as aligned with "
+                          f"{body} (set imu_xyz_rpy if it is not)")
+        return np.eye(3)
 
     # --- ordering -----------------------------------------------------------------------------
     def _older_than_accepted(self, t_ns: int) -> bool:

@@ -556,18 +556,21 @@ def test_large_initial_heading_error_needs_the_yaw_search(line_log: Path, tmp_pa
         assert d_yaw[0] > np.deg2rad(10.0)
 
 
-def _gyro_messages(messages: list, bias_radps: float = 0.0) -> list:
-    """``/imu/data`` at the mocap rate: body rates by differencing the true attitude."""
+def _gyro_messages(messages: list, bias_radps: float = 0.0, frame: str = "base_link",
+                   R_body_imu: np.ndarray | None = None) -> list:
+    """``/imu/data`` at the mocap rate: body rates by differencing the true attitude, and
+    gravity; given in ``frame``, mounted ``R_body_imu`` in the body."""
     from formats import records as rec_t
 
+    R = np.eye(3) if R_body_imu is None else R_body_imu
     mocap = [(t, r) for topic, t, r in messages if topic == "/mocap/pose"]
     out = []
     for (t0, a), (t1, b) in zip(mocap, mocap[1:]):
         rel = Rotation.from_quat(a.quat_xyzw).inv() * Rotation.from_quat(b.quat_xyzw)
         w = rel.as_rotvec() / ((t1 - t0) * 1e-9) + np.array([0.0, 0.0, bias_radps])
-        out.append(("/imu/data", t1, rec_t.Imu(rec_t.Header(t1, "base_link"), np.array([0, 0, 0, 1.0]),
-                                               np.diag([-1.0, 0, 0]), w, np.eye(3) * 1e-6,
-                                               np.array([0, 0, 9.81]), np.eye(3) * 1e-3)))
+        out.append(("/imu/data", t1, rec_t.Imu(rec_t.Header(t1, frame), np.array([0, 0, 0, 1.0]),
+                                               np.diag([-1.0, 0, 0]), R.T @ w, np.eye(3) * 1e-6,
+                                               R.T @ np.array([0, 0, 9.81]), np.eye(3) * 1e-3)))
     return out
 
 
@@ -589,6 +592,47 @@ def test_imu_gyro_replaces_the_odometry_yaw_rate(short_sim, short_dir: Path, tmp
     traj = {k: read_tum(tmp_path / k / "trajectory_iekf.tum").xyz for k in ("good", "bad", "off", "none")}
     assert np.abs(traj["bad"] - traj["good"]).max() > 1e-3  # a biased gyro changes the result
     np.testing.assert_array_equal(traj["off"], traj["none"])  # use_imu_gyro=false ignores it
+
+
+def test_an_imu_mounted_rotated_is_read_through_tf_or_left_out(short_sim, short_dir: Path,
+                                                              tmp_path: Path) -> None:
+    """An IMU upside down in ``imu_link``: through its TF (or ``imu_xyz_rpy``) the run equals the
+    run with an aligned IMU; without either, its gravity says it is rotated, so its gyro is not
+    used (the run equals the one without an IMU) and a note says why. An IMU turned only about
+    z keeps its gravity on z and is taken as aligned, with a note."""
+    from formats import records as r
+
+    flip = Rotation.from_euler("x", np.pi)
+    base = [m for m in short_sim[0] if m[0] != "/wheel_encoders"]
+
+    def log(name: str, imu: list, tf_quat: np.ndarray | None = None) -> Path:
+        msgs = list(base)
+        if tf_quat is not None:
+            msgs = [(topic, t, r.TFMessage((*rec.transforms, r.Transform(
+                rec.transforms[0].header, "imu_link", np.zeros(3), tf_quat))))
+                if topic == "/tf_static" else (topic, t, rec) for topic, t, rec in msgs]
+        return write_log(tmp_path / f"{name}.mcap", sorted(msgs + imu, key=lambda m: m[1]))
+
+    flipped = _gyro_messages(short_sim[0], frame="imu_link", R_body_imu=flip.as_matrix())
+    args = ("--filter", "iekf", "--no-plots", "--map", short_dir / "map.ply")
+    runs = {"aligned": (log("aligned", _gyro_messages(short_sim[0])), ()),
+            "tf": (log("tf", flipped, flip.as_quat()), ()),
+            "config": (log("config", flipped), ("--set", f"imu_xyz_rpy=[0, 0, 0, {np.pi!r}, 0, 0]")),
+            "unknown": (log("unknown", flipped), ()),
+            "none": (log("none", []), ()),
+            "yawed": (log("yawed", _gyro_messages(short_sim[0], frame="imu_link", R_body_imu=Rotation
+                                                  .from_euler("z", np.pi / 2).as_matrix())), ())}
+    m = {k: run_ok(path, tmp_path / k, *args, *extra) for k, (path, extra) in runs.items()}
+    xyz = {k: read_tum(tmp_path / k / "trajectory_iekf.tum").xyz for k in runs}
+    assert np.abs(xyz["aligned"] - xyz["none"]).max() > 1e-5  # the gyro matters in this log
+    np.testing.assert_allclose(xyz["tf"], xyz["aligned"], atol=1e-9)
+    np.testing.assert_allclose(xyz["config"], xyz["aligned"], atol=1e-9)
+    np.testing.assert_allclose(xyz["yawed"], xyz["aligned"], atol=1e-3)  # x/y rates swapped only
+    np.testing.assert_array_equal(xyz["unknown"], xyz["none"])
+    assert m["unknown"]["counts"]["gyro_samples_not_used"] == len(flipped)
+    assert any("gravity is 180° off its z axis" in n and "not used" in n for n in m["unknown"]["notes"])
+    assert any("taken as aligned" in n for n in m["yawed"]["notes"])
+    assert m["tf"]["counts"]["gyro_samples_not_used"] == 0 and m["tf"]["status"] == "complete"
 
 
 def test_nan_in_tf_static_is_a_data_error_not_a_silent_fallback(short_sim, short_dir: Path,
