@@ -58,10 +58,10 @@ class IcpRunConfig:
             ``wheel_encoders`` (counts with κ1, κ2), ``odom`` (nav_msgs/Odometry twist) or
             ``none`` (constant-velocity prediction; the manifest says so).
         use_imu_gyro: replace ω by the IMU gyro when the log has an IMU, rotated into
-            ``body_frame`` by the log's TF to the IMU's frame, else by ``imu_xyz_rpy``; an IMU in
-            another frame without either is taken as aligned with the body when its gravity
-            reading is within ``runner.MAX_IMU_TILT_DEG`` (30°) of its z axis, and its gyro is not used
-            otherwise (a note says which; ``counts.gyro_samples_not_used``).
+            ``body_frame`` by the log's TF to the IMU's frame, else by ``imu_xyz_rpy``; without
+            either it is taken as aligned with the body when its gravity reading is within
+            ``runner.MAX_IMU_TILT_DEG`` (30°) of its z axis, and its gyro is not used otherwise
+            (a note says which; ``counts.gyro_samples_not_used``).
         imu_xyz_rpy: ``T_body_imu`` (m, rad) of an IMU whose frame the log's TF does not reach.
         prealign: ``shared`` or ``per_filter`` (see the module docstring).
         initial_sigma_rot_rad / initial_sigma_yaw_rad / initial_sigma_pos_m: initial 1σ of the

@@ -309,11 +309,12 @@ class IcpRun:
         return self._R_body_imu @ np.asarray(imu.angular_velocity, dtype=np.float64)
 
     def _imu_mount(self, imu: r.Imu) -> np.ndarray | bool:
-        """``R_body_imu``, or ``False`` for an IMU taken to be mounted rotated."""
+        """``R_body_imu``, or ``False`` for an IMU taken to be mounted rotated: one whose mount
+        neither TF nor ``imu_xyz_rpy`` gives (its frame is its own, or the body's, or none) and
+        whose gravity reading is over ``MAX_IMU_TILT_DEG`` off its z axis."""
         frame, body = imu.header.frame_id, self.body_frame
-        if not frame or frame == body:
-            return np.eye(3)
-        T = self.frames.lookup(body, frame)
+        own = frame and frame != body  # the IMU's own frame (else it says it is in the body's)
+        T = self.frames.lookup(body, frame) if own else None
         if T is not None:
             return T[:3, :3]
         if self.cfg.imu_xyz_rpy is not None:
@@ -326,13 +327,16 @@ class IcpRun:
             # a ground robot's specific force points up its body z axis, within its accelerations
             tilt = math.degrees(math.acos(min(1.0, max(-1.0, f[2] / norm))))
             if tilt > MAX_IMU_TILT_DEG:
+                where = f"no transform {body} -> {frame}" if own else \
+                    f"the IMU's samples are stamped in {frame or '(no frame_id)'}"
                 self.notes.append(
-                    f"no transform {body} -> {frame} and the IMU's gravity is {tilt:.0f}° off its "
-                    "z axis: it is mounted rotated, so its gyro is not used (publish its "
-                    "transform on /tf_static or set imu_xyz_rpy)")
+                    f"{where} and the IMU's gravity is {tilt:.0f}° off its z axis: it is mounted "
+                    "rotated, so its gyro is not used (publish its transform on /tf_static or set "
+                    "imu_xyz_rpy)")
                 return False
-        self.notes.append(f"no transform {body} -> {frame}: the IMU is taken as aligned with "
-                          f"{body} (set imu_xyz_rpy if it is not)")
+        if own:
+            self.notes.append(f"no transform {body} -> {frame}: the IMU is taken as aligned with "
+                              f"{body} (set imu_xyz_rpy if it is not)")
         return np.eye(3)
 
     # --- ordering -----------------------------------------------------------------------------

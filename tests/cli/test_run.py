@@ -633,6 +633,11 @@ def test_an_imu_mounted_rotated_is_read_through_tf_or_left_out(short_sim, short_
     assert any("gravity is 180° off its z axis" in n and "not used" in n for n in m["unknown"]["notes"])
     assert any("taken as aligned" in n for n in m["yawed"]["notes"])
     assert m["tf"]["counts"]["gyro_samples_not_used"] == 0 and m["tf"]["status"] == "complete"
+    # stamped in base_link but upside down (a driver's frame_id left at its default): left out
+    mislabelled = log("mislabelled", _gyro_messages(short_sim[0], R_body_imu=flip.as_matrix()))
+    m_bl = run_ok(mislabelled, tmp_path / "mislabelled", *args)
+    assert m_bl["counts"]["gyro_samples_not_used"] == len(flipped)
+    assert any("stamped in base_link" in n for n in m_bl["notes"])
 
 
 def test_nan_in_tf_static_is_a_data_error_not_a_silent_fallback(short_sim, short_dir: Path,
