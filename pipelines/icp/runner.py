@@ -18,7 +18,8 @@ role                   use
 ``wheel_encoders``     ``JointState`` cumulative counts of the joints named ``*left*`` and
                        ``*right*`` -> (ω, µ) with κ1, κ2 (preferred odometry)
 ``odom``               ``nav_msgs/Odometry`` body twist -> (ω, µ)
-``imu``                gyro -> ω (``use_imu_gyro``)
+``imu``                gyro -> ω in ``body_frame`` (``use_imu_gyro``; mount from TF or
+                       ``imu_xyz_rpy``, else checked against gravity: :meth:`IcpRun._imu_mount`)
 ``ground_truth``       any pose message (``formats.poses``): the first one is the initial pose
                        (the run driver writes the ground truth beside the result)
 ====================== ===================================================================
