@@ -198,7 +198,7 @@ class GpsSlamRun:
             cfg = self.cfg
             body = cfg.body_frame
             T = None
-            if cfg.imu_extrinsic != "config" and frame:
+            if cfg.imu_extrinsic != "config" and frame and frame != body:
                 T = self.frames.lookup(body, frame)
                 if T is None and cfg.imu_extrinsic == "tf":
                     raise PipelineError(f"gps-slam: no transform {body} -> {frame} in the log "
@@ -212,7 +212,7 @@ class GpsSlamRun:
                 if frame and frame != body:
                     self.notes.append(f"no transform {body} -> {frame}: the IMU is taken as "
                                       "aligned with the body frame (set imu_xyz_rpy if it is not)")
-                self._imu_assumed_aligned = bool(frame and frame != body)
+                self._imu_assumed_aligned = True  # in its own frame, the body's, or none
             self._R_body_imu, self._l_imu = T[:3, :3], T[:3, 3]
         return self._R_body_imu
 
@@ -504,10 +504,14 @@ class GpsSlamRun:
             g_dir = np.mean(f, axis=0)  # at rest the specific force points up the body z axis
             tilt = math.degrees(math.acos(float(np.clip(g_dir[2] / np.linalg.norm(g_dir), -1, 1))))
             if self._imu_assumed_aligned and tilt > MAX_START_TILT_DEG:
+                frame = imu[0][1].header.frame_id
+                where = f"the log has no transform {cfg.body_frame} -> {frame}" \
+                    if frame and frame != cfg.body_frame else \
+                    f"its samples are stamped in {frame or '(no frame_id)'}"
                 self.degraded.append(
-                    f"the IMU's gravity is {tilt:.0f}° off its z axis at the start and the log "
-                    f"has no transform {cfg.body_frame} -> {imu[0][1].header.frame_id}: the IMU is "
-                    "probably mounted rotated; publish its transform on /tf_static or set imu_xyz_rpy")
+                    f"the IMU's gravity is {tilt:.0f}° off its z axis at the start and {where}: "
+                    "the IMU is probably mounted rotated; publish its transform on /tf_static or "
+                    "set imu_xyz_rpy")
         R0 = (lie.so3_exp(np.array([0.0, 0.0, yaw])) @ lie.so3_exp(np.array([0.0, pitch, 0.0]))
               @ lie.so3_exp(np.array([roll, 0.0, 0.0])))
         if lever is None:  # no antenna (gnss=none): p_ant is the body origin's position

@@ -3,6 +3,7 @@ by the real writers, checked against the simulator's exact truth."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import re
 from pathlib import Path
@@ -210,6 +211,13 @@ def test_an_imu_rotated_against_the_body_uses_its_transform_or_is_flagged(
     assert tilt is not None and int(tilt.group(1)) > 170, res.output
     m = json.loads((tmp_path / "notf" / "manifest.json").read_text())
     assert m["status"] == "degraded" and any("mounted rotated" in d for d in m["degraded"])
+    # the same IMU stamped in base_link (a driver's frame_id left at its default): flagged too
+    stamped = [(topic, t, dataclasses.replace(
+        rec, header=dataclasses.replace(rec.header, frame_id="base_link")))
+        if topic == "/imu/data" else (topic, t, rec) for topic, t, rec in _rotated_imu(sim, False)]
+    m = run_ok(write(tmp_path / "rot_bl.mcap", stamped), tmp_path / "bl", "--no-plots")
+    assert m["status"] == "degraded"
+    assert any("stamped in base_link" in d and "mounted rotated" in d for d in m["degraded"])
 
 
 def test_a_rotated_imu_without_tf_is_fixed_by_imu_xyz_rpy(sim, run: Path, tmp_path: Path) -> None:
