@@ -72,6 +72,7 @@ DEPTH_ROLES = ("depth_points", "depth_image")
 ODOMETRY_ROLES = ("wheel_encoders", "odom")
 SCAN_ROLES = ("depth_points", "depth_image")
 START_WAIT_S = 5.0  # message time the run waits for its initial pose or a scan's extrinsic
+UPWARD_OPTICAL_Z = math.cos(math.radians(30.0))  # a scan frame's z this close to up: not optical
 MAX_IMU_TILT_DEG = 30.0  # gravity this far off an IMU's z axis: mounted rotated (no TF to it)
 GRAVITY_MPS2 = 9.81
 DEGRADED_SCANS_FRACTION = 0.5  # fewer scans giving a measurement: the result is "degraded"
@@ -241,6 +242,14 @@ class IcpRun:
                 raise PipelineError(
                     f"icp: no transform {self.body_frame} -> {sensor_frame} in the log "
                     f"(camera_extrinsic=tf): {self.frames.describe(self.body_frame, sensor_frame)}")
+            if T is not None and T[2, 2] > UPWARD_OPTICAL_Z and "optical" not in sensor_frame.lower():
+                # depth is given in an optical frame (REP 103: z forward, x right, y down); a
+                # frame whose z points up is the camera's body frame (x forward, z up)
+                self.degraded.append(
+                    f"the scans' frame {sensor_frame} has its z axis up in {self.body_frame} (TF), "
+                    "but depth data looks along z (an optical frame, REP 103): the scans are "
+                    "probably stamped in the camera's body frame; stamp them in its optical frame, "
+                    "or set camera_extrinsic=config and camera_xyz_rpy")
         if T is None:
             if cfg.camera_extrinsic == "config":
                 self.notes.append(f"extrinsic from the configuration (camera_extrinsic=config): {fallback}")

@@ -747,6 +747,38 @@ def test_tf_without_the_camera_frame_is_a_degraded_run(short_sim, short_dir: Pat
     assert m["status"] == "degraded" and len(m["degraded"]) == 1 and m["error"] is None
 
 
+def test_scans_stamped_in_the_camera_body_frame_are_named_as_the_cause(short_sim, short_dir: Path,
+                                                                   tmp_path: Path) -> None:
+    """Depth stamped in ``camera_link`` (x forward, z up: the camera's body frame, as drivers
+    misconfigured publish it) rather than its optical frame: TF links it, but its z axis points
+    up, so depth along z looks at the ceiling and no scan matches the map. The run fails (exit 3)
+    and its warning says why."""
+    import dataclasses
+
+    from formats import records as r
+
+    def body_frame(rec: Any) -> Any:
+        t = rec.transforms[0]
+        return r.TFMessage((r.Transform(t.header, "camera_link", t.translation,
+                                        np.array([0.0, 0.0, 0.0, 1.0])),))
+
+    msgs = []
+    for topic, t, rec in short_sim[0]:
+        if topic == "/tf_static":
+            rec = body_frame(rec)
+        elif topic.startswith("/camera/depth"):
+            rec = dataclasses.replace(rec, header=dataclasses.replace(rec.header, frame_id="camera_link"))
+        msgs.append((topic, t, rec))
+    res = scanloc("run", write_log(tmp_path / "cl.mcap", msgs), "--pipeline", "icp", "--filter",
+                  "iekf", "--no-plots", "--out", tmp_path / "o", "--map", short_dir / "map.ply")
+    assert res.exit_code == 3, res.output
+    assert "warning: the scans' frame camera_link has its z axis up in base_link" in res.output
+    assert "none of the 16 scans gave ICP a measurement" in res.output
+    m = json.loads((tmp_path / "o" / "manifest.json").read_text())
+    assert m["status"] == "degraded" and m["error"]
+    assert any("camera_link has its z axis up" in d and "optical frame" in d for d in m["degraded"])
+
+
 @pytest.mark.parametrize("delay_s", [0.3, 1.0, 1.7])
 def test_sigterm_writes_a_partial_result_and_leaves_no_process_or_file(
         tmp_path: Path, delay_s: float) -> None:
