@@ -99,6 +99,21 @@ def _checked(tf: r.Transform) -> tuple[str, str, np.ndarray, np.ndarray]:
     return parent, child, lie.quat_to_matrix(q), p
 
 
+UPWARD_OPTICAL_Z = math.cos(math.radians(30.0))  # a camera frame's z this close to up
+
+
+def optical_frame_mismatch(T_body_camera: np.ndarray, camera_frame: str, body_frame: str) -> str | None:
+    """Why a camera's images seem stamped in the camera's body frame (REP 103: x forward, z up)
+    rather than its optical frame (z forward, x right, y down), or ``None``: TF puts the frame's
+    z axis within 30° of ``body_frame``'s up and its name does not say ``optical``. Depth and
+    pixels are given along an optical frame's z, so the camera would look at the ceiling."""
+    if T_body_camera[2, 2] <= UPWARD_OPTICAL_Z or "optical" in camera_frame.lower():
+        return None
+    return (f"the images' frame {camera_frame} has its z axis up in {body_frame} (TF), but images "
+            "and depth look along z (an optical frame, REP 103): they are probably stamped in the "
+            "camera's body frame; stamp them in its optical frame")
+
+
 class FrameTree:
     """Static (/tf_static) and dynamic (/tf) transforms of a log; ``T_target_source`` lookups.
 

@@ -38,7 +38,7 @@ from formats import records as r
 from formats.decode import decode_compressed
 from formats.errors import DataError, PipelineError
 from pipelines import lie
-from pipelines.common.frames import FrameTree
+from pipelines.common.frames import FrameTree, optical_frame_mismatch
 from pipelines.common.rows import Columns, RowsFactory
 from pipelines.gps_slam import gnss
 from pipelines.gps_slam.ins import IBG, IBP, IP, ITH, IV, gps_white_covariance
@@ -165,6 +165,10 @@ class CoupledRun:
                 raise PipelineError(f"gps-slam: no transform {body} -> {frame_id} in the log "
                                     f"(vslam.camera_extrinsic=tf): "
                                     f"{self.frames.describe(body, frame_id)}")
+            why = None if T is None else optical_frame_mismatch(T, frame_id, body)
+            if why:
+                self.degraded.append(f"{why}, or set vslam.camera_extrinsic=config and "
+                                     "vslam.camera_xyz_rpy")
         if T is None and vcfg.camera_xyz_rpy is not None:
             T = pose_from_xyz_rpy(vcfg.camera_xyz_rpy)
             self.notes.append(f"camera pose in {body} from the configuration: camera_xyz_rpy "

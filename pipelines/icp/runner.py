@@ -47,7 +47,7 @@ from formats import records as r
 from formats.decode import pinhole_intrinsics
 from formats.errors import DataError, PipelineError, TopicError, UsageError
 from formats.poses import pose_matrix
-from pipelines.common.frames import FrameTree
+from pipelines.common.frames import FrameTree, optical_frame_mismatch
 from pipelines.common.rows import RowsFactory
 from pipelines.common.startup import StartHold
 from pipelines.common.wheels import MAX_RATE_RADPS, MAX_SPEED_MPS, wheel_joints
@@ -72,7 +72,6 @@ DEPTH_ROLES = ("depth_points", "depth_image")
 ODOMETRY_ROLES = ("wheel_encoders", "odom")
 SCAN_ROLES = ("depth_points", "depth_image")
 START_WAIT_S = 5.0  # message time the run waits for its initial pose or a scan's extrinsic
-UPWARD_OPTICAL_Z = math.cos(math.radians(30.0))  # a scan frame's z this close to up: not optical
 MAX_IMU_TILT_DEG = 30.0  # gravity this far off an IMU's z axis: mounted rotated (no TF to it)
 GRAVITY_MPS2 = 9.81
 DEGRADED_SCANS_FRACTION = 0.5  # fewer scans giving a measurement: the result is "degraded"
@@ -242,14 +241,9 @@ class IcpRun:
                 raise PipelineError(
                     f"icp: no transform {self.body_frame} -> {sensor_frame} in the log "
                     f"(camera_extrinsic=tf): {self.frames.describe(self.body_frame, sensor_frame)}")
-            if T is not None and T[2, 2] > UPWARD_OPTICAL_Z and "optical" not in sensor_frame.lower():
-                # depth is given in an optical frame (REP 103: z forward, x right, y down); a
-                # frame whose z points up is the camera's body frame (x forward, z up)
-                self.degraded.append(
-                    f"the scans' frame {sensor_frame} has its z axis up in {self.body_frame} (TF), "
-                    "but depth data looks along z (an optical frame, REP 103): the scans are "
-                    "probably stamped in the camera's body frame; stamp them in its optical frame, "
-                    "or set camera_extrinsic=config and camera_xyz_rpy")
+            why = None if T is None else optical_frame_mismatch(T, sensor_frame, self.body_frame)
+            if why:
+                self.degraded.append(f"{why}, or set camera_extrinsic=config and camera_xyz_rpy")
         if T is None:
             if cfg.camera_extrinsic == "config":
                 self.notes.append(f"extrinsic from the configuration (camera_extrinsic=config): {fallback}")

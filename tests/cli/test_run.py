@@ -772,7 +772,7 @@ def test_scans_stamped_in_the_camera_body_frame_are_named_as_the_cause(short_sim
     res = scanloc("run", write_log(tmp_path / "cl.mcap", msgs), "--pipeline", "icp", "--filter",
                   "iekf", "--no-plots", "--out", tmp_path / "o", "--map", short_dir / "map.ply")
     assert res.exit_code == 3, res.output
-    assert "warning: the scans' frame camera_link has its z axis up in base_link" in res.output
+    assert "warning: the images' frame camera_link has its z axis up in base_link" in res.output
     assert "none of the 16 scans gave ICP a measurement" in res.output
     m = json.loads((tmp_path / "o" / "manifest.json").read_text())
     assert m["status"] == "degraded" and m["error"]

@@ -157,6 +157,31 @@ def test_a_camera_without_a_transform_is_taken_forward_and_the_run_degraded() ->
     run.close()
 
 
+def test_a_camera_stamped_in_its_body_frame_is_a_degraded_run() -> None:
+    """Images stamped in ``camera_link`` (x forward, z up), not its optical frame: TF links it,
+    but its z axis points up, so the camera would look at the sky; the run says so. The same
+    frame named optical, or a forward optical frame, passes."""
+    from formats import records as r
+
+    def run_with(child: str, quat_xyzw: list[float]) -> CoupledRun:
+        frames = FrameTree()
+        frames.add(r.TFMessage((r.Transform(r.Header(0, "base_link"), child, np.zeros(3),
+                                            np.array(quat_xyzw)),)), static=True)
+        run = CoupledRun(GpsSlamRunConfig(), roles={"gps": "/gps/fix", "image": "/i",
+                                                    "image_info": "/ii"}, frames=frames)
+        run._info = _info()
+        run._camera(child)
+        run.close()
+        return run
+
+    body = run_with("camera_link", [0.0, 0.0, 0.0, 1.0])
+    assert len(body.degraded) == 1 and "camera_link has its z axis up" in body.degraded[0]
+    assert "vslam.camera_xyz_rpy" in body.degraded[0]
+    assert run_with("camera_optical_frame", [0.0, 0.0, 0.0, 1.0]).degraded == []  # named optical
+    forward = [-0.5, 0.5, -0.5, 0.5]  # optical z along body x (REP 103 camera -> optical)
+    assert run_with("camera_link", forward).degraded == []
+
+
 def test_camera_extrinsic_tf_without_a_transform_stops_with_the_link_named() -> None:
     cfg = replace(GpsSlamRunConfig(), vslam=VslamConfig(camera_extrinsic="tf"))
     run = CoupledRun(cfg, roles={"gps": "/gps/fix"}, frames=FrameTree())
