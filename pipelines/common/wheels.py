@@ -13,7 +13,7 @@ import math
 from collections.abc import Sequence
 
 from formats import records as r
-from formats.errors import DataError, PipelineError
+from formats.errors import ConfigError, DataError, PipelineError
 
 MAX_SPEED_MPS = 100.0  # a twist beyond these is a bad sample (skipped with --skip-bad)
 MAX_RATE_RADPS = 100.0
@@ -52,13 +52,49 @@ def wheel_twist(d_left_counts: float, d_right_counts: float, dt_s: float,
     return 0.5 * (v_l + v_r), (v_r - v_l) / kappa2_track_m
 
 
-class WheelEncoders:
-    """Cumulative counts in, one twist per interval between consecutive samples out."""
+class WholeCounts:
+    """Guards reading wheel joint positions as encoder counts.
 
-    def __init__(self, kappa1_counts_per_m: float, kappa2_track_m: float) -> None:
+    A ``JointState`` of revolute wheel joints normally holds radians (a ros_control joint state
+    controller publishes them); read as counts with a counts-per-metre κ1 they make the robot
+    seem to stand still. Until the wheels have moved, every sample is checked: a position with a
+    fractional part, while κ1 is still its default (``key``), is a ``ConfigError`` naming the fix
+    — κ1 = 1 / wheel radius (rad per metre) reads radians with the same formula."""
+
+    def __init__(self, key: str) -> None:
+        self.key = key
+        self._first: tuple[float, float] | None = None
+        self.done = False
+
+    def check(self, left: float, right: float) -> None:
+        if self.done:
+            return
+        if not (float(left).is_integer() and float(right).is_integer()):
+            raise ConfigError(
+                f"wheel encoders: joint positions {left!r}, {right!r} are not whole counts "
+                f"(radians, as a joint state controller publishes?) and {self.key} is at its "
+                f"default: set {self.key}=1/(wheel radius in m) to read radians, or "
+                "--set odometry=odom to use the log's Odometry")
+        if self._first is None:
+            self._first = (left, right)
+        elif (left, right) != self._first:
+            self.done = True  # moved, in whole counts: they are counts
+
+
+class WheelEncoders:
+    """Cumulative counts in, one twist per interval between consecutive samples out.
+
+    ``units_key``: the configuration key of κ1 when it is at its default, to check that the
+    positions are counts (:class:`WholeCounts`); ``None``: κ1 was set, the positions are taken
+    in its units.
+    """
+
+    def __init__(self, kappa1_counts_per_m: float, kappa2_track_m: float,
+                 units_key: str | None = None) -> None:
         self.kappa1, self.kappa2 = kappa1_counts_per_m, kappa2_track_m
         self._joints: tuple[int, int] | None = None
         self._last: tuple[int, float, float] | None = None  # (t_ns, left, right) taken
+        self._units = WholeCounts(units_key) if units_key else None
 
     def counts(self, js: r.JointState) -> tuple[float, float] | None:
         """The (left, right) counts of a sample, ``None`` if it has too few positions.
@@ -75,6 +111,8 @@ class WheelEncoders:
         left, right = float(js.position[i]), float(js.position[j])
         if not (math.isfinite(left) and math.isfinite(right)):
             raise DataError(f"wheel encoder counts must be finite, got {left!r}, {right!r}")
+        if self._units is not None:
+            self._units.check(left, right)
         return left, right
 
     def interval(self, t_ns: int, left: float, right: float) -> tuple[int, float, float] | None:

@@ -49,7 +49,8 @@ class GpsSlamRunConfig:
         use_imu: strapdown on the log's IMU; without one (or ``false``) the filter dead-reckons
             on the odometry (a planar unicycle) and says so.
         kappa1_counts_per_m: encoder counts per metre of wheel travel (κ1, Berrabah et al. 2011,
-            eq. 10); the simulator's default.
+            eq. 10); the simulator's default; 1 / wheel radius for wheel joints in radians (at
+            the default, positions that are not whole counts stop the run naming this key).
         kappa2_track_m: distance between the wheels (κ2), m.
         body_frame: the robot body frame of the TF lookups (IMU, antenna).
         imu_extrinsic: where the IMU's pose in the body frame comes from: ``auto`` (the log's TF

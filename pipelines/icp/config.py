@@ -153,7 +153,8 @@ class IcpConfig:
         cv_sigma_omega_radps / cv_sigma_mu_mps: constant-velocity prediction (no odometry): std of
             the unknown change of body angular / linear velocity per second (random walk).
         kappa1_counts_per_m: wheel encoder counts per metre (text reads "788"; we read 7880, a lost
-            zero, as the simulator does).
+            zero, as the simulator does); 1 / wheel radius for wheel joints in radians (at the
+            default, positions that are not whole counts stop the run naming this key).
         kappa2_track_m: distance between the wheel-ground contact points (paper: 0.44 m).
         transition: ``"expm"`` (Φ = expm(A dt)) or ``"first_order"`` (Φ = I + A dt).
     """

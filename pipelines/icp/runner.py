@@ -50,8 +50,9 @@ from formats.poses import pose_matrix
 from pipelines.common.frames import FrameTree, optical_frame_mismatch
 from pipelines.common.rows import RowsFactory
 from pipelines.common.startup import StartHold
-from pipelines.common.wheels import MAX_RATE_RADPS, MAX_SPEED_MPS, wheel_joints
+from pipelines.common.wheels import MAX_RATE_RADPS, MAX_SPEED_MPS, WholeCounts, wheel_joints
 from pipelines.icp import inputs
+from pipelines.icp.config import IcpConfig
 from pipelines.icp.localizer import (
     DEFAULT_CAMERA_XYZ_RPY,
     FILTERS,
@@ -149,6 +150,9 @@ class IcpRun:
         self.pending_depth: tuple[int, r.DepthImage] | None = None
         self.wheel_idx: tuple[int, int] | None = None
         self._last_wheels: tuple[int, float, float] | None = None  # the last counts taken
+        # with κ1 at its default, the joint positions must be counts (not radians)
+        self._wheel_units = WholeCounts("icp.kappa1_counts_per_m") \
+            if cfg.icp.kappa1_counts_per_m == IcpConfig.kappa1_counts_per_m else None
         self.rows = rows
         self.notes: list[str] = []
         self.degraded: list[str] = []  # why the result should not be trusted as it is
@@ -441,6 +445,8 @@ class IcpRun:
         if js.position.shape[0] <= max(i, j):
             return False
         left, right = float(js.position[i]), float(js.position[j])
+        if self._wheel_units is not None and np.isfinite(left) and np.isfinite(right):
+            self._wheel_units.check(left, right)
         if self._last_wheels is not None and t_ns > self._last_wheels[0]:
             c = self.cfg.icp
             t0, left0, right0 = self._last_wheels

@@ -56,7 +56,9 @@ class LinesRunConfig:
             the dead-reckoned pose's (``pipelines/lines/deadreckoning.py``). The defaults are a
             calibrated differential drive's (2 %, 2 %, 0.002 rad/m; 1e-3 white); set them from
             your robot's calibration residuals.
-        kappa1_counts_per_m: encoder counts per metre of wheel travel (κ1).
+        kappa1_counts_per_m: encoder counts per metre of wheel travel (κ1); 1 / wheel radius for
+            wheel joints in radians (at the default, positions that are not whole counts stop the
+            run naming this key).
         kappa2_track_m: distance between the wheels (κ2), m.
         head: the head angle θ_h per sample: ``auto`` (``joint`` when the log has a head
             ``JointState`` (role ``head_joints``), else ``tf`` when the chain ``body_frame`` ->

@@ -640,6 +640,29 @@ def test_an_imu_mounted_rotated_is_read_through_tf_or_left_out(short_sim, short_
     assert any("stamped in base_link" in n for n in m_bl["notes"])
 
 
+def test_wheel_positions_in_radians_need_kappa1_set(short_sim, short_dir: Path,
+                                                   tmp_path: Path) -> None:
+    """Wheel joints in radians (what a ros_control joint state controller publishes) read as
+    counts with the default κ1 would make the robot seem to stand still: a one-line error
+    naming the key; with κ1 = 1 / wheel radius the run equals the one on the counts."""
+    import dataclasses
+
+    radius = 0.05
+    per_rad = 7880.0 * radius  # counts per radian of a wheel of this radius
+    rad = [(topic, t, dataclasses.replace(rec, position=rec.position / per_rad))
+           if topic == "/wheel_encoders" else (topic, t, rec) for topic, t, rec in short_sim[0]]
+    log = write_log(tmp_path / "rad.mcap", rad)
+    args = ("--filter", "iekf", "--no-plots", "--map", short_dir / "map.ply")
+    res = scanloc("run", log, "--pipeline", "icp", *args, "--out", tmp_path / "bad")
+    assert res.exit_code == 2, res.output
+    assert "not whole counts" in res.output and "icp.kappa1_counts_per_m=1/(wheel radius" in res.output
+    assert len(res.output.strip().splitlines()) == 1 and not (tmp_path / "bad").exists()
+    run_ok(log, tmp_path / "rad", *args, "--set", f"icp.kappa1_counts_per_m={1.0 / radius!r}")
+    run_ok(write_log(tmp_path / "counts.mcap", short_sim[0]), tmp_path / "counts", *args)
+    np.testing.assert_allclose(read_tum(tmp_path / "rad" / "trajectory_iekf.tum").xyz,
+                               read_tum(tmp_path / "counts" / "trajectory_iekf.tum").xyz, atol=1e-9)
+
+
 def test_nan_in_tf_static_is_a_data_error_not_a_silent_fallback(short_sim, short_dir: Path,
                                                                   tmp_path: Path) -> None:
     from formats import records as r

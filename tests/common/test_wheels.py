@@ -1,0 +1,44 @@
+"""Wheel joint positions read as encoder counts (``pipelines.common.wheels``)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from formats import records as r
+from formats.errors import ConfigError
+from pipelines.common.wheels import WheelEncoders, WholeCounts
+
+
+def _js(left: float, right: float) -> r.JointState:
+    return r.JointState(r.Header(0, "base_link"), ("left_wheel", "right_wheel"),
+                        np.array([left, right]), np.zeros(2), np.zeros(2))
+
+
+def test_whole_counts_pass_and_the_check_ends_once_the_wheels_have_moved() -> None:
+    units = WholeCounts("kappa1_counts_per_m")
+    for left, right in [(0.0, 0.0), (0.0, 0.0), (12.0, 13.0)]:
+        units.check(left, right)
+    assert units.done
+    units.check(12.5, 13.25)  # after the wheels moved in whole counts: no longer checked
+
+
+@pytest.mark.parametrize("samples", [
+    [(0.4363, 0.4363)],  # radians at once
+    [(0.0, 0.0), (0.0, 0.0), (0.0314, 0.0309)],  # a stationary start at 0 rad, then moving
+])
+def test_radians_with_the_default_kappa1_are_a_config_error_naming_the_fix(samples) -> None:
+    enc = WheelEncoders(3260.0, 0.44, "kappa1_counts_per_m")
+    with pytest.raises(ConfigError, match=r"not whole counts.*kappa1_counts_per_m=1/\(wheel radius"):
+        for left, right in samples:
+            enc.counts(_js(left, right))
+
+
+def test_a_kappa1_that_was_set_reads_radians_as_given() -> None:
+    radius = 0.1
+    enc = WheelEncoders(1.0 / radius, 0.44)  # κ1 = 1/r: radians per metre, set by the user
+    assert enc.counts(_js(0.0, 0.0)) == (0.0, 0.0)
+    enc.interval(0, 0.0, 0.0)
+    assert enc.counts(_js(0.5, 0.5)) == (0.5, 0.5)
+    t_prev, v, w = enc.interval(1_000_000_000, 0.5, 0.5)
+    assert t_prev == 0 and v == pytest.approx(0.5 * radius) and w == 0.0
