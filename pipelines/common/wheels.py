@@ -1,8 +1,9 @@
 """Wheel encoders (``sensor_msgs/JointState`` of cumulative counts) as a body twist, shared by the
 pipelines that read them.
 
-The joints are the one named ``*left*`` and the one named ``*right*`` (case-insensitive), found in
-the first message. Consecutive samples give the forward speed and yaw rate over their interval
+The joints are those named ``*left*`` and ``*right*`` (case-insensitive; among the ``*wheel*``
+ones when there are any), found in the first message, each side's averaged (a skid-steer robot's
+front and rear wheels). Consecutive samples give the forward speed and yaw rate over their interval
 (Berrabah et al. 2011, eq. 10): ``v = (v_l + v_r) / 2``, ``ω = (v_r − v_l) / κ2`` with each wheel's
 ``v = Δn / (κ1 Δt)``.
 """
@@ -19,19 +20,34 @@ MAX_SPEED_MPS = 100.0  # a twist beyond these is a bad sample (skipped with --sk
 MAX_RATE_RADPS = 100.0
 
 
-def wheel_joints(names: Sequence[str]) -> tuple[int, int]:
-    """Indices of the left and the right wheel joint among ``names``.
+def wheel_joints(names: Sequence[str]) -> tuple[tuple[int, ...], tuple[int, ...]]:
+    """Indices of the left and of the right wheel joints among ``names``: the joints named
+    ``*left*`` and ``*right*`` (case-insensitive), among those named ``*wheel*`` when any is
+    (a ``/joint_states`` with arm or head joints too). A skid-steer robot's several wheels per
+    side are averaged by the callers (:func:`side_positions`).
 
     Raises:
-        PipelineError: not exactly one joint named ``*left*`` and one named ``*right*``.
+        PipelineError: no left or no right wheel joint.
     """
     low = [n.lower() for n in names]
-    left = [i for i, n in enumerate(low) if "left" in n]
-    right = [i for i, n in enumerate(low) if "right" in n]
-    if len(left) != 1 or len(right) != 1:
-        raise PipelineError("wheel encoders: need one joint named *left* and one *right*, "
+    wheels = [i for i, n in enumerate(low) if "wheel" in n] or list(range(len(low)))
+    left = tuple(i for i in wheels if "left" in low[i] and "right" not in low[i])
+    right = tuple(i for i in wheels if "right" in low[i] and "left" not in low[i])
+    if not left or not right:
+        raise PipelineError("wheel encoders: need joints named *left* and *right*, "
                             f"got {list(names)}")
-    return left[0], right[0]
+    return left, right
+
+
+def side_positions(position: Sequence[float], joints: tuple[tuple[int, ...], tuple[int, ...]]
+                   ) -> tuple[float, float] | None:
+    """The (left, right) wheel positions of a sample, each side's joints averaged; ``None`` if it
+    has too few positions."""
+    left, right = joints
+    if len(position) <= max(*left, *right):
+        return None
+    return (math.fsum(float(position[i]) for i in left) / len(left),
+            math.fsum(float(position[i]) for i in right) / len(right))
 
 
 def wheel_twist(d_left_counts: float, d_right_counts: float, dt_s: float,
@@ -92,7 +108,7 @@ class WheelEncoders:
     def __init__(self, kappa1_counts_per_m: float, kappa2_track_m: float,
                  units_key: str | None = None) -> None:
         self.kappa1, self.kappa2 = kappa1_counts_per_m, kappa2_track_m
-        self._joints: tuple[int, int] | None = None
+        self._joints: tuple[tuple[int, ...], tuple[int, ...]] | None = None
         self._last: tuple[int, float, float] | None = None  # (t_ns, left, right) taken
         self._units = WholeCounts(units_key) if units_key else None
 
@@ -105,10 +121,10 @@ class WheelEncoders:
         """
         if self._joints is None:
             self._joints = wheel_joints(js.name)
-        i, j = self._joints
-        if js.position.shape[0] <= max(i, j):
+        sides = side_positions(js.position, self._joints)
+        if sides is None:
             return None
-        left, right = float(js.position[i]), float(js.position[j])
+        left, right = sides
         if not (math.isfinite(left) and math.isfinite(right)):
             raise DataError(f"wheel encoder counts must be finite, got {left!r}, {right!r}")
         if self._units is not None:

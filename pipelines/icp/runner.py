@@ -50,7 +50,13 @@ from formats.poses import pose_matrix
 from pipelines.common.frames import FrameTree, optical_frame_mismatch
 from pipelines.common.rows import RowsFactory
 from pipelines.common.startup import StartHold
-from pipelines.common.wheels import MAX_RATE_RADPS, MAX_SPEED_MPS, WholeCounts, wheel_joints
+from pipelines.common.wheels import (
+    MAX_RATE_RADPS,
+    MAX_SPEED_MPS,
+    WholeCounts,
+    side_positions,
+    wheel_joints,
+)
 from pipelines.icp import inputs
 from pipelines.icp.config import IcpConfig
 from pipelines.icp.localizer import (
@@ -148,7 +154,7 @@ class IcpRun:
         self.localizer: IcpLocalizer | None = None
         self.camera_info: r.CameraInfo | None = None
         self.pending_depth: tuple[int, r.DepthImage] | None = None
-        self.wheel_idx: tuple[int, int] | None = None
+        self.wheel_idx: tuple[tuple[int, ...], tuple[int, ...]] | None = None
         self._last_wheels: tuple[int, float, float] | None = None  # the last counts taken
         # with κ1 at its default, the joint positions must be counts (not radians)
         self._wheel_units = WholeCounts("icp.kappa1_counts_per_m") \
@@ -414,8 +420,10 @@ class IcpRun:
         loc = self._loc()
         if self._older_than_accepted(t_ns):
             return False
-        i, j = self.wheel_idx  # set by _check
-        left, right = float(js.position[i]), float(js.position[j])
+        assert self.wheel_idx is not None  # set by _check, which refused a short sample
+        sides = side_positions(js.position, self.wheel_idx)
+        assert sides is not None
+        left, right = sides
         self._apply(t_ns, lambda: loc.on_wheel_counts(t_ns, left, right))
         return True
 
@@ -441,10 +449,10 @@ class IcpRun:
     def _check_wheels(self, t_ns: int, js: r.JointState) -> bool:
         if self.wheel_idx is None:
             self.wheel_idx = wheel_joints(js.name)
-        i, j = self.wheel_idx
-        if js.position.shape[0] <= max(i, j):
+        sides = side_positions(js.position, self.wheel_idx)
+        if sides is None:
             return False
-        left, right = float(js.position[i]), float(js.position[j])
+        left, right = sides
         if self._wheel_units is not None and np.isfinite(left) and np.isfinite(right):
             self._wheel_units.check(left, right)
         if self._last_wheels is not None and t_ns > self._last_wheels[0]:

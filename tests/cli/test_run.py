@@ -663,6 +663,28 @@ def test_wheel_positions_in_radians_need_kappa1_set(short_sim, short_dir: Path,
                                read_tum(tmp_path / "counts" / "trajectory_iekf.tum").xyz, atol=1e-9)
 
 
+def test_a_skid_steer_joint_state_averages_each_side(short_sim, short_dir: Path,
+                                                    tmp_path: Path) -> None:
+    """A ``/joint_states`` with front and rear wheels per side and an arm joint: each side's
+    wheels are averaged and the arm is not a wheel, so the run equals the two-wheel one."""
+    import dataclasses
+
+    def four(rec: Any) -> Any:
+        left, right = rec.position
+        pos = np.array([3.0, left - 2.0, left + 2.0, right + 5.0, right - 5.0])  # ±slip per wheel
+        return dataclasses.replace(rec, name=("left_arm_joint", "front_left_wheel", "rear_left_wheel",
+                                              "front_right_wheel", "rear_right_wheel"),
+                                   position=pos, velocity=np.zeros(5), effort=np.zeros(5))
+
+    msgs = [(topic, t, four(rec)) if topic == "/wheel_encoders" else (topic, t, rec)
+            for topic, t, rec in short_sim[0]]
+    args = ("--filter", "iekf", "--no-plots", "--map", short_dir / "map.ply")
+    run_ok(write_log(tmp_path / "four.mcap", msgs), tmp_path / "four", *args)
+    run_ok(write_log(tmp_path / "two.mcap", short_sim[0]), tmp_path / "two", *args)
+    np.testing.assert_array_equal(read_tum(tmp_path / "four" / "trajectory_iekf.tum").xyz,
+                                  read_tum(tmp_path / "two" / "trajectory_iekf.tum").xyz)
+
+
 def test_nan_in_tf_static_is_a_data_error_not_a_silent_fallback(short_sim, short_dir: Path,
                                                                   tmp_path: Path) -> None:
     from formats import records as r

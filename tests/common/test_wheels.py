@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from formats import records as r
-from formats.errors import ConfigError
+from formats.errors import ConfigError, PipelineError
 from pipelines.common.wheels import WheelEncoders, WholeCounts
 
 
@@ -42,3 +42,17 @@ def test_a_kappa1_that_was_set_reads_radians_as_given() -> None:
     assert enc.counts(_js(0.5, 0.5)) == (0.5, 0.5)
     t_prev, v, w = enc.interval(1_000_000_000, 0.5, 0.5)
     assert t_prev == 0 and v == pytest.approx(0.5 * radius) and w == 0.0
+
+
+def test_a_skid_steer_robot_s_wheels_are_averaged_per_side_and_other_joints_ignored() -> None:
+    from pipelines.common.wheels import side_positions, wheel_joints
+
+    names = ("left_arm_joint", "front_left_wheel", "rear_left_wheel", "front_right_wheel",
+             "rear_right_wheel", "head_pan")
+    joints = wheel_joints(names)
+    assert joints == ((1, 2), (3, 4))  # the arm's "left" joint is not a wheel
+    assert side_positions([9.0, 10.0, 12.0, 20.0, 22.0, 0.0], joints) == (11.0, 21.0)
+    assert side_positions([9.0, 10.0, 12.0], joints) is None  # too few positions
+    assert wheel_joints(("l", "left", "right")) == ((1,), (2,))  # no *wheel* names: all joints
+    with pytest.raises(PipelineError, match=r"need joints named \*left\* and \*right\*"):
+        wheel_joints(("front_left_wheel", "rear_left_wheel"))

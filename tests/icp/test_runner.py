@@ -146,7 +146,7 @@ def test_unorganized_cloud_and_unnamed_wheels_are_pipeline_errors(line_sim) -> N
     with pytest.raises(PipelineError, match="unorganized point clouds are not supported"):
         run.feed("depth_points", 10, flat)
     js = r.JointState(r.Header(10), ("wheel_a", "wheel_b"), np.zeros(2), np.zeros(0), np.zeros(0))
-    with pytest.raises(PipelineError, match=r"one joint named \*left\* and one \*right\*"):
+    with pytest.raises(PipelineError, match=r"need joints named \*left\* and \*right\*"):
         run.feed("wheel_encoders", 10, js)
 
 
