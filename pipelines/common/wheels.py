@@ -23,7 +23,7 @@ MAX_RATE_RADPS = 100.0
 def wheel_joints(names: Sequence[str]) -> tuple[tuple[int, ...], tuple[int, ...]]:
     """Indices of the left and of the right wheel joints among ``names``: the joints named
     ``*left*`` and ``*right*`` (case-insensitive), among those named ``*wheel*`` when any is
-    (a ``/joint_states`` with arm or head joints too). A skid-steer robot's several wheels per
+    (a ``/joint_states`` with arm or head joints too), casters excepted. A skid-steer robot's several wheels per
     side are averaged by the callers (:func:`side_positions`).
 
     Raises:
@@ -31,6 +31,7 @@ def wheel_joints(names: Sequence[str]) -> tuple[tuple[int, ...], tuple[int, ...]
     """
     low = [n.lower() for n in names]
     wheels = [i for i, n in enumerate(low) if "wheel" in n] or list(range(len(low)))
+    wheels = [i for i in wheels if "caster" not in low[i]]  # free-turning, not driven
     left = tuple(i for i in wheels if "left" in low[i] and "right" not in low[i])
     right = tuple(i for i in wheels if "right" in low[i] and "left" not in low[i])
     if not left or not right:

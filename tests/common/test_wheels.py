@@ -54,5 +54,6 @@ def test_a_skid_steer_robot_s_wheels_are_averaged_per_side_and_other_joints_igno
     assert side_positions([9.0, 10.0, 12.0, 20.0, 22.0, 0.0], joints) == (11.0, 21.0)
     assert side_positions([9.0, 10.0, 12.0], joints) is None  # too few positions
     assert wheel_joints(("l", "left", "right")) == ((1,), (2,))  # no *wheel* names: all joints
+    assert wheel_joints(("left_wheel", "left_caster_wheel", "right_wheel")) == ((0,), (2,))
     with pytest.raises(PipelineError, match=r"need joints named \*left\* and \*right\*"):
         wheel_joints(("front_left_wheel", "rear_left_wheel"))
