@@ -78,9 +78,15 @@ class _Series:
         return lie.pose(R, p0 + s * (self.p[i] - p0))
 
 
+def frame_name(frame: str) -> str:
+    """A frame id as tf2 reads it: without leading ``/`` (ROS 1 logs often write ``/base_link``,
+    ``/openni_depth_optical_frame``; tf2 dropped the prefix, and so do the lookups here)."""
+    return frame.lstrip("/")
+
+
 def _checked(tf: r.Transform) -> tuple[str, str, np.ndarray, np.ndarray]:
     """``(parent, child, R, p)`` of a transform, or :class:`DataError` naming the bad value."""
-    parent, child = tf.header.frame_id, tf.child_frame_id
+    parent, child = frame_name(tf.header.frame_id), frame_name(tf.child_frame_id)
     name = f"transform {parent!r} -> {child!r}"
     if not child or not parent:
         raise DataError(f"{name}: empty {'child' if not child else 'parent'} frame id")
@@ -175,8 +181,9 @@ class FrameTree:
         ``None`` when the frames are not connected, or ``t_ns`` lies outside the buffered stamps
         of a dynamic edge of the chain. ``t_ns = None``: static edges as they are, dynamic edges
         at their newest sample. A frame looked up against itself is the identity, known or not.
+        Frame ids are compared without a leading ``/`` (:func:`frame_name`).
         """
-        chains = self._chains(target, source)
+        chains = self._chains(frame_name(target), frame_name(source))
         if chains is None:
             return None
         t = None if t_ns is None else int(t_ns)
@@ -191,7 +198,7 @@ class FrameTree:
         The oldest of the newest stamps of the chain's dynamic edges; :data:`STATIC_UNTIL_NS`
         for a chain of static edges only; ``None`` when the frames are not connected.
         """
-        chains = self._chains(target, source)
+        chains = self._chains(frame_name(target), frame_name(source))
         if chains is None:
             return None
         newest = [self._dynamic[c].t[-1] for c in chains[0] + chains[1] if c in self._dynamic]
@@ -204,7 +211,7 @@ class FrameTree:
 
     def stamps(self, child: str) -> np.ndarray:
         """Buffered stamps (int64 ns, ascending) of ``child``'s dynamic edge; empty if none."""
-        series = self._dynamic.get(child)
+        series = self._dynamic.get(frame_name(child))
         return np.array(series.t if series else [], dtype=np.int64)
 
     def describe(self, target: str, source: str, t_ns: int | None = None) -> str:
@@ -214,6 +221,7 @@ class FrameTree:
         dynamic edge whose ``[first, last]`` stamps do not hold ``t_ns``.
         """
         head = f"cannot look up {target!r} <- {source!r}"
+        target, source = frame_name(target), frame_name(source)
         known = self.frames()
         unknown = [f for f in dict.fromkeys((target, source)) if f not in known]
         if unknown and target != source:

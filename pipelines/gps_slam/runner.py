@@ -44,7 +44,7 @@ import numpy as np
 from formats import records as r
 from formats.errors import DataError, PipelineError, TopicError, UsageError
 from pipelines import lie
-from pipelines.common.frames import FrameTree
+from pipelines.common.frames import FrameTree, frame_name
 from pipelines.common.rows import Columns, RowsFactory
 from pipelines.common.startup import StartHold
 from pipelines.common.wheels import MAX_RATE_RADPS, MAX_SPEED_MPS, WheelEncoders, wheel_twist
@@ -201,7 +201,8 @@ class GpsSlamRun:
             cfg = self.cfg
             body = cfg.body_frame
             T = None
-            if cfg.imu_extrinsic != "config" and frame and frame != body:
+            own = frame and frame_name(frame) != frame_name(body)  # else it says it is the body
+            if cfg.imu_extrinsic != "config" and own:
                 T = self.frames.lookup(body, frame)
                 if T is None and cfg.imu_extrinsic == "tf":
                     raise PipelineError(f"gps-slam: no transform {body} -> {frame} in the log "
@@ -212,7 +213,7 @@ class GpsSlamRun:
                                   f"{list(cfg.imu_xyz_rpy)}")
             if T is None:
                 T = np.eye(4)
-                if frame and frame != body:
+                if own:
                     self.notes.append(f"no transform {body} -> {frame}: the IMU is taken as "
                                       "aligned with the body frame (set imu_xyz_rpy if it is not)")
                 self._imu_assumed_aligned = True  # in its own frame, the body's, or none
@@ -509,7 +510,7 @@ class GpsSlamRun:
             if self._imu_assumed_aligned and tilt > MAX_START_TILT_DEG:
                 frame = imu[0][1].header.frame_id
                 where = f"the log has no transform {cfg.body_frame} -> {frame}" \
-                    if frame and frame != cfg.body_frame else \
+                    if frame and frame_name(frame) != frame_name(cfg.body_frame) else \
                     f"its samples are stamped in {frame or '(no frame_id)'}"
                 self.degraded.append(
                     f"the IMU's gravity is {tilt:.0f}° off its z axis at the start and {where}: "

@@ -685,6 +685,31 @@ def test_a_skid_steer_joint_state_averages_each_side(short_sim, short_dir: Path,
                                   read_tum(tmp_path / "two" / "trajectory_iekf.tum").xyz)
 
 
+def test_ros1_frame_ids_with_a_leading_slash_are_read_as_tf2_reads_them(short_sim, short_dir: Path,
+                                                                        tmp_path: Path) -> None:
+    """Every frame id written ``/base_link``, ``/camera_depth_optical_frame`` (old ROS 1 logs):
+    the extrinsic is found through TF as without the slash, and the run equals the plain one."""
+    import dataclasses
+
+    def slashed(rec: Any) -> Any:
+        if hasattr(rec, "transforms"):
+            return dataclasses.replace(rec, transforms=tuple(dataclasses.replace(
+                t, header=dataclasses.replace(t.header, frame_id="/" + t.header.frame_id),
+                child_frame_id="/" + t.child_frame_id) for t in rec.transforms))
+        if getattr(rec, "header", None) is not None and rec.header.frame_id:
+            return dataclasses.replace(rec, header=dataclasses.replace(
+                rec.header, frame_id="/" + rec.header.frame_id))
+        return rec
+
+    args = ("--filter", "iekf", "--no-plots", "--map", short_dir / "map.ply")
+    m = run_ok(write_log(tmp_path / "slash.mcap", [(tp, t, slashed(rec)) for tp, t, rec in short_sim[0]]),
+               tmp_path / "slash", *args)
+    run_ok(write_log(tmp_path / "plain.mcap", short_sim[0]), tmp_path / "plain", *args)
+    assert m["status"] == "complete" and not any("camera_xyz_rpy" in n for n in m["notes"])
+    np.testing.assert_array_equal(read_tum(tmp_path / "slash" / "trajectory_iekf.tum").xyz,
+                                  read_tum(tmp_path / "plain" / "trajectory_iekf.tum").xyz)
+
+
 def test_nan_in_tf_static_is_a_data_error_not_a_silent_fallback(short_sim, short_dir: Path,
                                                                   tmp_path: Path) -> None:
     from formats import records as r

@@ -355,3 +355,18 @@ def test_a_child_cannot_be_both_static_and_dynamic(robot) -> None:
 def test_cache_must_be_positive() -> None:
     with pytest.raises(ValueError, match="cache_s"):
         FrameTree(cache_s=0.0)
+
+
+def test_a_leading_slash_is_dropped_as_tf2_does() -> None:
+    """ROS 1 logs write ``/base_link``, ``/openni_depth_optical_frame``: stored and looked up
+    without the slash, so either spelling finds the transform."""
+    q = Rotation.from_euler("z", 0.3).as_quat()
+    tree = FrameTree()
+    tree.add(_msg(_tf("/base_link", "/openni_depth_optical_frame", [0.1, 0.0, 0.3], q)), static=True)
+    assert tree.frames() == {"base_link", "openni_depth_optical_frame"}
+    T = tree.lookup("base_link", "/openni_depth_optical_frame")
+    assert T is not None
+    np.testing.assert_allclose(T, tree.lookup("/base_link", "openni_depth_optical_frame"))
+    np.testing.assert_allclose(T[:3, 3], [0.1, 0.0, 0.3])
+    assert tree.available_until("base_link", "/openni_depth_optical_frame") is not None
+    assert "unknown frame 'camera'" in tree.describe("/base_link", "/camera")
