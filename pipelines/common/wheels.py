@@ -23,8 +23,8 @@ MAX_RATE_RADPS = 100.0
 def wheel_joints(names: Sequence[str]) -> tuple[tuple[int, ...], tuple[int, ...]]:
     """Indices of the left and of the right wheel joints among ``names``: the joints named
     ``*left*`` and ``*right*`` (case-insensitive), among those named ``*wheel*`` when any is
-    (a ``/joint_states`` with arm or head joints too), casters excepted. A skid-steer robot's several wheels per
-    side are averaged by the callers (:func:`side_positions`).
+    (a ``/joint_states`` with arm or head joints too), casters excepted. A skid-steer robot's
+    several wheels per side are averaged (:func:`side_positions`).
 
     Raises:
         PipelineError: no left or no right wheel joint.
@@ -101,17 +101,18 @@ class WholeCounts:
 class WheelEncoders:
     """Cumulative counts in, one twist per interval between consecutive samples out.
 
-    ``units_key``: the configuration key of κ1 when it is at its default, to check that the
-    positions are counts (:class:`WholeCounts`); ``None``: κ1 was set, the positions are taken
-    in its units.
+    ``kappa1_key``, ``kappa1_default``: κ1's configuration key and default; while κ1 is at its
+    default the positions are checked to be counts (:class:`WholeCounts`); once set, they are
+    taken in its units.
     """
 
-    def __init__(self, kappa1_counts_per_m: float, kappa2_track_m: float,
-                 units_key: str | None = None) -> None:
+    def __init__(self, kappa1_counts_per_m: float, kappa2_track_m: float, kappa1_key: str = "",
+                 kappa1_default: float | None = None) -> None:
         self.kappa1, self.kappa2 = kappa1_counts_per_m, kappa2_track_m
         self._joints: tuple[tuple[int, ...], tuple[int, ...]] | None = None
         self._last: tuple[int, float, float] | None = None  # (t_ns, left, right) taken
-        self._units = WholeCounts(units_key) if units_key else None
+        self._units = WholeCounts(kappa1_key) \
+            if kappa1_key and kappa1_counts_per_m == kappa1_default else None
 
     def counts(self, js: r.JointState) -> tuple[float, float] | None:
         """The (left, right) counts of a sample, ``None`` if it has too few positions.

@@ -173,10 +173,8 @@ class GpsSlamRun:
         self.fixes = Columns(FIX_COLUMNS, rows)
         self.dropped = Columns(FIX_COLUMNS, rows)
         self._imu_last: tuple[np.ndarray, np.ndarray] | None = None
-        self._wheels = WheelEncoders(
-            cfg.kappa1_counts_per_m, cfg.kappa2_track_m,
-            "kappa1_counts_per_m" if cfg.kappa1_counts_per_m == GpsSlamRunConfig.kappa1_counts_per_m
-            else None)
+        self._wheels = WheelEncoders(cfg.kappa1_counts_per_m, cfg.kappa2_track_m,
+                                     "kappa1_counts_per_m", GpsSlamRunConfig.kappa1_counts_per_m)
         self._twist_last = (0.0, 0.0)  # the odometry held between samples (no IMU)
         self._R_body_imu: np.ndarray | None = None
         self._l_imu = np.zeros(3)  # IMU position in the body frame

@@ -50,13 +50,7 @@ from formats.poses import pose_matrix
 from pipelines.common.frames import FrameTree, frame_name, optical_frame_mismatch
 from pipelines.common.rows import RowsFactory
 from pipelines.common.startup import StartHold
-from pipelines.common.wheels import (
-    MAX_RATE_RADPS,
-    MAX_SPEED_MPS,
-    WholeCounts,
-    side_positions,
-    wheel_joints,
-)
+from pipelines.common.wheels import MAX_RATE_RADPS, MAX_SPEED_MPS, WheelEncoders
 from pipelines.icp import inputs
 from pipelines.icp.config import IcpConfig
 from pipelines.icp.localizer import (
@@ -154,11 +148,10 @@ class IcpRun:
         self.localizer: IcpLocalizer | None = None
         self.camera_info: r.CameraInfo | None = None
         self.pending_depth: tuple[int, r.DepthImage] | None = None
-        self.wheel_idx: tuple[tuple[int, ...], tuple[int, ...]] | None = None
+        # the wheel joints' positions (with κ1 at its default, checked to be counts, not radians)
+        self._encoders = WheelEncoders(cfg.icp.kappa1_counts_per_m, cfg.icp.kappa2_track_m,
+                                       "icp.kappa1_counts_per_m", IcpConfig.kappa1_counts_per_m)
         self._last_wheels: tuple[int, float, float] | None = None  # the last counts taken
-        # with κ1 at its default, the joint positions must be counts (not radians)
-        self._wheel_units = WholeCounts("icp.kappa1_counts_per_m") \
-            if cfg.icp.kappa1_counts_per_m == IcpConfig.kappa1_counts_per_m else None
         self.rows = rows
         self.notes: list[str] = []
         self.degraded: list[str] = []  # why the result should not be trusted as it is
@@ -195,7 +188,8 @@ class IcpRun:
             return True
         if role not in (*SCAN_ROLES, "camera_info", "imu") and role != self.odometry_source:
             return False
-        if not self._check(role, t_ns, record):
+        record = self._check(role, t_ns, record)
+        if record is None:
             return False
         if self._hold or self.localizer is None or (role in SCAN_ROLES and self._extrinsic is None):
             self._hold.push(role, t_ns, record)
@@ -416,20 +410,19 @@ class IcpRun:
         self._apply(t_ns, lambda prepared: loc.on_scan(t_ns, xyz, prepared),
                     prepared=self._prepare(xyz, index))
 
-    def _wheels(self, t_ns: int, js: r.JointState) -> bool:
+    def _wheels(self, t_ns: int, sides: tuple[float, float]) -> bool:
+        """``sides``: the (left, right) positions :meth:`_check` read from the JointState."""
         loc = self._loc()
         if self._older_than_accepted(t_ns):
             return False
-        assert self.wheel_idx is not None  # set by _check, which refused a short sample
-        sides = side_positions(js.position, self.wheel_idx)
-        assert sides is not None
         left, right = sides
         self._apply(t_ns, lambda: loc.on_wheel_counts(t_ns, left, right))
         return True
 
-    def _check(self, role: str, t_ns: int, record: Any) -> bool:
+    def _check(self, role: str, t_ns: int, record: Any) -> Any:
         """Refuse a bad input when it arrives (``DataError``: skipped and counted with
-        ``--skip-bad``), before it is held or queued; False for one that cannot be used."""
+        ``--skip-bad``), before it is held or queued: the record to use (a wheel sample's
+        (left, right) positions), ``None`` for one that cannot be used."""
         if role == "depth_image" and not isinstance(record, r.DepthImage):
             raise DataError(f"icp: the depth_image topic holds {getattr(record, 'encoding', '?')} "
                             "images, not 16UC1/32FC1 depth (choose it with --topic depth_image=)")
@@ -444,28 +437,22 @@ class IcpRun:
             _check_twist("IMU gyro", record.angular_velocity)
         if role == "wheel_encoders":
             return self._check_wheels(t_ns, record)
-        return True
+        return record
 
-    def _check_wheels(self, t_ns: int, js: r.JointState) -> bool:
-        if self.wheel_idx is None:
-            self.wheel_idx = wheel_joints(js.name)
-        sides = side_positions(js.position, self.wheel_idx)
+    def _check_wheels(self, t_ns: int, js: r.JointState) -> tuple[float, float] | None:
+        sides = self._encoders.counts(js)  # the wheel joints, finite, in counts
         if sides is None:
-            return False
+            return None
         left, right = sides
-        if self._wheel_units is not None and np.isfinite(left) and np.isfinite(right):
-            self._wheel_units.check(left, right)
         if self._last_wheels is not None and t_ns > self._last_wheels[0]:
             c = self.cfg.icp
             t0, left0, right0 = self._last_wheels
             omega, mu = inputs.from_wheel_counts(left - left0, right - right0, (t_ns - t0) * 1e-9,
                                                  c.kappa1_counts_per_m, c.kappa2_track_m)
             _check_twist("wheel encoder", omega, mu)  # before the counts are taken
-        elif not (np.isfinite(left) and np.isfinite(right)):
-            raise DataError(f"wheel encoder counts are not finite: {left}, {right}")
         if self._last_wheels is None or t_ns > self._last_wheels[0]:
             self._last_wheels = (t_ns, left, right)
-        return True
+        return sides
 
     # --- result -------------------------------------------------------------------------------
     def result(self) -> IcpRunResult:

@@ -28,7 +28,7 @@ def test_whole_counts_pass_and_the_check_ends_once_the_wheels_have_moved() -> No
     [(0.0, 0.0), (0.0, 0.0), (0.0314, 0.0309)],  # a stationary start at 0 rad, then moving
 ])
 def test_radians_with_the_default_kappa1_are_a_config_error_naming_the_fix(samples) -> None:
-    enc = WheelEncoders(3260.0, 0.44, "kappa1_counts_per_m")
+    enc = WheelEncoders(3260.0, 0.44, "kappa1_counts_per_m", 3260.0)
     with pytest.raises(ConfigError, match=r"not whole counts.*kappa1_counts_per_m=1/\(wheel radius"):
         for left, right in samples:
             enc.counts(_js(left, right))
@@ -36,7 +36,7 @@ def test_radians_with_the_default_kappa1_are_a_config_error_naming_the_fix(sampl
 
 def test_a_kappa1_that_was_set_reads_radians_as_given() -> None:
     radius = 0.1
-    enc = WheelEncoders(1.0 / radius, 0.44)  # κ1 = 1/r: radians per metre, set by the user
+    enc = WheelEncoders(1.0 / radius, 0.44, "kappa1_counts_per_m", 3260.0)  # κ1 = 1/r, set
     assert enc.counts(_js(0.0, 0.0)) == (0.0, 0.0)
     enc.interval(0, 0.0, 0.0)
     assert enc.counts(_js(0.5, 0.5)) == (0.5, 0.5)
