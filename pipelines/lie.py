@@ -180,6 +180,13 @@ def pose_error_body(R_hat: np.ndarray, p_hat: np.ndarray, R: np.ndarray, p: np.n
     return np.concatenate([so3_log(R_hat.T @ R), R_hat.T @ (p - p_hat)])
 
 
+def angle_from_z_deg(v: np.ndarray) -> float:
+    """The angle (degrees, 0–180) between a vector ``(3,)`` and the z axis: how far a frame's
+    z axis (a column of its rotation) or a gravity reading is from "up"."""
+    v = np.asarray(v, dtype=np.float64)
+    return math.degrees(math.acos(min(1.0, max(-1.0, float(v[2]) / float(np.linalg.norm(v))))))
+
+
 def quat_to_matrix(quat_xyzw: np.ndarray) -> np.ndarray:
     """Rotation matrix ``(3, 3)`` from a quaternion ``(4,)`` xyzw (normalised first)."""
     q = np.asarray(quat_xyzw, dtype=np.float64)

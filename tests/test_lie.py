@@ -106,3 +106,12 @@ def test_pose_error_body_inverts_perturbation() -> None:
     R = R_hat @ lie.so3_exp(xi[:3])
     p = p_hat + R_hat @ xi[3:]
     np.testing.assert_allclose(lie.pose_error_body(R_hat, p_hat, R, p), xi, atol=1e-12)
+
+
+def test_angle_from_z_against_the_dot_product() -> None:
+    rng = np.random.default_rng(RNG_SEED)
+    for v in rng.normal(size=(20, 3)):
+        ref = np.degrees(np.arccos(v[2] / np.linalg.norm(v)))
+        assert lie.angle_from_z_deg(v) == pytest.approx(ref, abs=1e-9)
+    assert lie.angle_from_z_deg(np.array([0.0, 0.0, 9.81])) == 0.0
+    assert lie.angle_from_z_deg(np.array([0.0, 0.0, -1.0])) == 180.0

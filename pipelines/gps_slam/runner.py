@@ -504,7 +504,7 @@ class GpsSlamRun:
             if w_odo is not None:
                 b_g = np.array([b_g[0], b_g[1], b_g[2] - w_odo])
             g_dir = np.mean(f, axis=0)  # at rest the specific force points up the body z axis
-            tilt = math.degrees(math.acos(float(np.clip(g_dir[2] / np.linalg.norm(g_dir), -1, 1))))
+            tilt = lie.angle_from_z_deg(g_dir)
             if self._imu_assumed_aligned and tilt > MAX_START_TILT_DEG:
                 frame = imu[0][1].header.frame_id
                 where = f"the log has no transform {cfg.body_frame} -> {frame}" \

@@ -34,7 +34,6 @@ its frame — are held (:class:`~pipelines.common.startup.StartHold`, at most
 
 from __future__ import annotations
 
-import math
 import os
 from collections import deque
 from collections.abc import Callable, Iterable, Mapping
@@ -47,6 +46,7 @@ from formats import records as r
 from formats.decode import pinhole_intrinsics
 from formats.errors import DataError, PipelineError, TopicError, UsageError
 from formats.poses import pose_matrix
+from pipelines import lie
 from pipelines.common.frames import FrameTree, frame_name, optical_frame_mismatch
 from pipelines.common.rows import RowsFactory
 from pipelines.common.startup import StartHold
@@ -333,7 +333,7 @@ class IcpRun:
         norm = float(np.linalg.norm(f))
         if np.isfinite(norm) and norm > 0.5 * GRAVITY_MPS2:
             # a ground robot's specific force points up its body z axis, within its accelerations
-            tilt = math.degrees(math.acos(min(1.0, max(-1.0, f[2] / norm))))
+            tilt = lie.angle_from_z_deg(f)
             if tilt > MAX_IMU_TILT_DEG:
                 where = f"no transform {body} -> {frame}" if own else \
                     f"the IMU's samples are stamped in {frame or '(no frame_id)'}"

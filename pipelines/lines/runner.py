@@ -47,6 +47,7 @@ import numpy as np
 
 from formats import records as r
 from formats.errors import ConfigError, DataError, PipelineError, TopicError
+from pipelines import lie
 from pipelines.common.frames import STATIC_UNTIL_NS, FrameTree
 from pipelines.common.rows import Columns, RowsFactory
 from pipelines.common.wheels import MAX_RATE_RADPS, MAX_SPEED_MPS, WheelEncoders
@@ -464,7 +465,7 @@ class LinesRun:
                 z_up = float(T[2, 2])
                 if cfg.sensor_upside_down is None:
                     upside_down = z_up < 0.0
-                tilt = math.degrees(math.acos(min(1.0, abs(z_up))))
+                tilt = lie.angle_from_z_deg(T[:3, 2] if z_up >= 0.0 else -T[:3, 2])
                 if tilt > MAX_SCAN_TILT_DEG:
                     self.degraded.append(
                         f"the scan plane of {frame} is tilted {tilt:.1f}° from {body}'s (TF): "
@@ -496,7 +497,7 @@ class LinesRun:
                         f"{child} is upside down in {parent} (TF: its z axis points down): a "
                         "turned-over laser on a rotating head is not mirrored; the tracker "
                         "takes its beams as upright")
-                elif (tilt := math.degrees(math.acos(min(1.0, float(T[2, 2]))))) > MAX_SCAN_TILT_DEG:
+                elif (tilt := lie.angle_from_z_deg(T[:3, 2])) > MAX_SCAN_TILT_DEG:
                     self.degraded.append(
                         f"{child} is tilted {tilt:.1f}° from {parent}'s plane (TF): the tracker "
                         "takes every beam as horizontal")
