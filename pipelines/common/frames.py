@@ -84,6 +84,11 @@ def frame_name(frame: str) -> str:
     return frame.lstrip("/")
 
 
+def same_frame(a: str, b: str) -> bool:
+    """Whether two frame ids name one frame (:func:`frame_name`: ``/base_link`` is ``base_link``)."""
+    return frame_name(a) == frame_name(b)
+
+
 def _checked(tf: r.Transform) -> tuple[str, str, np.ndarray, np.ndarray]:
     """``(parent, child, R, p)`` of a transform, or :class:`DataError` naming the bad value."""
     parent, child = frame_name(tf.header.frame_id), frame_name(tf.child_frame_id)

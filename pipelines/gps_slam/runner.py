@@ -44,7 +44,7 @@ import numpy as np
 from formats import records as r
 from formats.errors import DataError, PipelineError, TopicError, UsageError
 from pipelines import lie
-from pipelines.common.frames import FrameTree, frame_name
+from pipelines.common.frames import FrameTree, same_frame
 from pipelines.common.rows import Columns, RowsFactory
 from pipelines.common.startup import StartHold
 from pipelines.common.wheels import MAX_RATE_RADPS, MAX_SPEED_MPS, WheelEncoders, wheel_twist
@@ -199,7 +199,7 @@ class GpsSlamRun:
             cfg = self.cfg
             body = cfg.body_frame
             T = None
-            own = frame and frame_name(frame) != frame_name(body)  # else it says it is the body
+            own = bool(frame) and not same_frame(frame, body)  # else it says it is the body
             if cfg.imu_extrinsic != "config" and own:
                 T = self.frames.lookup(body, frame)
                 if T is None and cfg.imu_extrinsic == "tf":
@@ -508,7 +508,7 @@ class GpsSlamRun:
             if self._imu_assumed_aligned and tilt > MAX_START_TILT_DEG:
                 frame = imu[0][1].header.frame_id
                 where = f"the log has no transform {cfg.body_frame} -> {frame}" \
-                    if frame and frame_name(frame) != frame_name(cfg.body_frame) else \
+                    if frame and not same_frame(frame, cfg.body_frame) else \
                     f"its samples are stamped in {frame or '(no frame_id)'}"
                 self.degraded.append(
                     f"the IMU's gravity is {tilt:.0f}° off its z axis at the start and {where}: "

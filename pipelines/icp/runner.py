@@ -47,7 +47,7 @@ from formats.decode import pinhole_intrinsics
 from formats.errors import DataError, PipelineError, TopicError, UsageError
 from formats.poses import pose_matrix
 from pipelines import lie
-from pipelines.common.frames import FrameTree, frame_name, optical_frame_mismatch
+from pipelines.common.frames import FrameTree, optical_frame_mismatch, same_frame
 from pipelines.common.rows import RowsFactory
 from pipelines.common.startup import StartHold
 from pipelines.common.wheels import MAX_RATE_RADPS, MAX_SPEED_MPS, WheelEncoders
@@ -321,7 +321,7 @@ class IcpRun:
         neither TF nor ``imu_xyz_rpy`` gives (its frame is its own, or the body's, or none) and
         whose gravity reading is over ``MAX_IMU_TILT_DEG`` off its z axis."""
         frame, body = imu.header.frame_id, self.body_frame
-        own = frame and frame_name(frame) != frame_name(body)  # else it says it is in the body's
+        own = bool(frame) and not same_frame(frame, body)  # else it says it is in the body's
         T = self.frames.lookup(body, frame) if own else None
         if T is not None:
             return T[:3, :3]
