@@ -451,14 +451,17 @@ def _spawn(mode: str, log_path: Path, out_dir: Path, plots: bool, preset: str = 
 
 # --- 2. whole runs, 3. memory ------------------------------------------------------------------
 
+def _versions(compare_with: Path | None) -> list[tuple[str, Path | None]]:
+    """The code versions a timed part alternates: this checkout's, and ``--compare-with``'s."""
+    return [("current", None)] + ([("compared", compare_with)] if compare_with is not None else [])
+
+
 def run_benchmark(logs: list[tuple[str, float, Path]], work: Path, plots: bool,
                   compare_with: Path | None = None) -> list[dict[str, Any]]:
     """Part 2: timed and profiled ``scanloc run`` per log and preset (and code version), and the
     log read and decoded alone."""
     rows = []
-    versions: list[tuple[str, Path | None]] = [("current", None)]
-    if compare_with is not None:
-        versions.append(("compared", compare_with))
+    versions = _versions(compare_with)
     for size, duration, log in logs:
         read = _spawn("read", log, work, plots)
         for preset in ("default", "paper"):
@@ -500,9 +503,7 @@ def steady_benchmark(logs: list[tuple[str, Path, float, Path, float]], work: Pat
     the fastest kept; with ``wall = fixed + c · duration``, ``c`` is the wall time per log second
     once the run is going (the real-time factor of a long log, ``1 / c``) and ``fixed`` what every
     run pays once: the interpreter and its imports, the map, the figures and the files."""
-    versions: list[tuple[str, Path | None]] = [("current", None)]
-    if compare_with is not None:
-        versions.append(("compared", compare_with))
+    versions = _versions(compare_with)
     rows = []
     for size, short, d_short, long_, d_long in logs:
         walls = {(v, d): [] for v, _ in versions for d in (d_short, d_long)}
@@ -634,9 +635,11 @@ def _report_memory(doc: dict[str, Any]) -> None:
 
 def report(doc: dict[str, Any]) -> None:
     """Print every part the benchmark ran (``--parts``)."""
+    reports = {"kernels": _report_kernels, "core": _report_core, "runs": _report_runs,
+               "steady": _report_steady, "memory": _report_memory}
     for name in PARTS:
         if name in doc:
-            globals()[f"_report_{name}"](doc)
+            reports[name](doc)
 
 
 def main() -> None:
