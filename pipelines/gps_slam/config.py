@@ -156,8 +156,12 @@ class InsConfig:
     def gps_gate_nis(self) -> float:
         """The NIS above which a fix is rejected: the χ²(3) quantile at ``gps_gate_probability``
         (inf without a gate)."""
+        return self.gps_gate_nis_dof(3)
+
+    def gps_gate_nis_dof(self, dof: int) -> float:
+        """The gate for a fix measuring ``dof`` axes (2: a 2-D fix): the χ²(dof) quantile."""
         p = self.gps_gate_probability
-        return math.inf if p is None else chi2_ppf(p, 3)
+        return math.inf if p is None else chi2_ppf(p, dof)
 
     @classmethod
     def paper(cls) -> InsConfig:

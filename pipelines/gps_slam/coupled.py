@@ -150,7 +150,7 @@ class CoupledRun:
         icfg = self.cfg.ins
         white = gps_white_covariance(fix.cov_enu, icfg.gps_bias_sigma_m) \
             if icfg.gps_covariance_includes_bias and fix.cov_reported else fix.cov_enu
-        vs.gps(fix.enu, white, lever_body, icfg.gps_gate_probability)
+        vs.gps(fix.enu, white, lever_body, icfg.gps_gate_probability, axes=fix.axes)
 
     def _camera(self, frame_id: str) -> Any:
         """The camera model: intrinsics from ``image_info``, extrinsic by ``vslam.camera_extrinsic``."""

@@ -6,8 +6,8 @@ rejected with a reason that the runner counts:
 
 ==================== =========================================================================
 ``no_fix``           ``status < 0`` (STATUS_NO_FIX)
-``not_finite``       latitude, longitude or altitude NaN / inf (real drivers publish NaN
-                     without a fix)
+``not_finite``       latitude or longitude NaN / inf (real drivers publish NaN without a
+                     fix)
 ``bad_covariance``   a reported covariance that is finite but not positive definite
 ==================== =========================================================================
 
@@ -15,6 +15,13 @@ rejected with a reason that the runner counts:
 NaN — takes the configured fallback σ (east, north, up) instead (counted); 1 (approximated),
 2 (diagonal known) and 3 (known) are used as reported (ENU m², the order the ROS message
 defines).
+
+A fix whose latitude and longitude are finite but whose altitude is not is a **2-D fix** (gpsd
+and the receivers' own 2-D mode publish NaN there): it is placed on the frame's reference height,
+``horizontal_only`` is set and only east and north are measured (:attr:`Fix.axes`). Its
+covariance is the reported horizontal block (the up variance is NaN on such fixes) or the
+fallback's, with :data:`UNKNOWN_HEIGHT_SIGMA_M` written for up; the runner counts them
+(``fixes_2d``).
 """
 
 from __future__ import annotations
@@ -30,6 +37,7 @@ from formats.errors import UsageError
 from pipelines.geodesy import LocalTangentPlane
 
 REJECT_REASONS = ("no_fix", "not_finite", "bad_covariance")
+UNKNOWN_HEIGHT_SIGMA_M = 1.0e3  # the up σ a 2-D fix is written with: it says nothing of the height
 
 
 @dataclass(frozen=True)
@@ -44,27 +52,44 @@ class Fix:
     height_m: float
     cov_reported: bool  # False: the configured fallback was used
     clock_bias_m: float = math.nan  # a single-point solution's receiver clock bias (raw epochs)
+    horizontal_only: bool = False  # a 2-D fix: ``enu[2]`` is the reference height, not measured
+
+    @property
+    def axes(self) -> tuple[int, ...]:
+        """The ENU axes the fix measures: (0, 1) for a 2-D fix, else (0, 1, 2)."""
+        return (0, 1) if self.horizontal_only else (0, 1, 2)
 
 
 def fix_position(fix: r.NavSatFix) -> tuple[float, float, float] | str:
-    """``(lat, lon, height)`` of a fix that has one, else its reject reason."""
+    """``(lat, lon, height)`` of a fix that has one (height NaN: a 2-D fix), else its reject
+    reason."""
     if fix.status < 0:
         return "no_fix"
-    lla = (fix.latitude_deg, fix.longitude_deg, fix.altitude_m)
-    if not all(math.isfinite(v) for v in lla) or abs(lla[0]) > 90 or abs(lla[1]) > 180:
+    lat, lon = fix.latitude_deg, fix.longitude_deg
+    if not (math.isfinite(lat) and math.isfinite(lon)) or abs(lat) > 90 or abs(lon) > 180:
         return "not_finite"
-    return lla
+    return lat, lon, fix.altitude_m if math.isfinite(fix.altitude_m) else math.nan
 
 
-def fix_covariance(fix: r.NavSatFix, fallback_sigma_m: Sequence[float]) -> tuple[np.ndarray, bool] | str:
-    """The fix's ENU covariance and whether it was reported (else the fallback), or a reason."""
-    cov = np.asarray(fix.position_cov, dtype=np.float64).reshape(3, 3)
-    if fix.position_cov_type == 0 or not np.all(np.isfinite(cov)) or not np.any(cov):
-        return np.diag(np.square(np.asarray(fallback_sigma_m, dtype=np.float64))), False
-    cov = 0.5 * (cov + cov.T)
-    if np.min(np.linalg.eigvalsh(cov)) <= 0:
-        return "bad_covariance"
-    return cov, True
+def fix_covariance(fix: r.NavSatFix, fallback_sigma_m: Sequence[float],
+                   horizontal_only: bool = False) -> tuple[np.ndarray, bool] | str:
+    """The fix's ENU covariance and whether it was reported (else the fallback), or a reason.
+    ``horizontal_only`` (a 2-D fix): only the east–north block is read and checked; up gets
+    :data:`UNKNOWN_HEIGHT_SIGMA_M`, uncorrelated."""
+    k = 2 if horizontal_only else 3
+    cov = np.asarray(fix.position_cov, dtype=np.float64).reshape(3, 3)[:k, :k]
+    reported = fix.position_cov_type != 0 and bool(np.all(np.isfinite(cov))) and bool(np.any(cov))
+    if reported:
+        cov = 0.5 * (cov + cov.T)
+        if np.min(np.linalg.eigvalsh(cov)) <= 0:
+            return "bad_covariance"
+    else:
+        cov = np.diag(np.square(np.asarray(fallback_sigma_m, dtype=np.float64)[:k]))
+    if horizontal_only:
+        full = np.diag([0.0, 0.0, UNKNOWN_HEIGHT_SIGMA_M ** 2])
+        full[:2, :2] = cov
+        cov = full
+    return cov, reported
 
 
 def to_fix(record: r.NavSatFix, t_ns: int, ltp: LocalTangentPlane,
@@ -73,11 +98,14 @@ def to_fix(record: r.NavSatFix, t_ns: int, ltp: LocalTangentPlane,
     lla = fix_position(record)
     if isinstance(lla, str):
         return lla
-    cov = fix_covariance(record, fallback_sigma_m)
+    flat = not math.isfinite(lla[2])
+    cov = fix_covariance(record, fallback_sigma_m, horizontal_only=flat)
     if isinstance(cov, str):
         return cov
+    if flat:  # on the frame's reference height: east and north are what is measured
+        lla = (lla[0], lla[1], ltp.alt0_m)
     enu = np.asarray(ltp.geodetic_to_enu(*lla), dtype=np.float64).reshape(3)
-    return Fix(t_ns, enu, cov[0], *lla, cov_reported=cov[1])
+    return Fix(t_ns, enu, cov[0], *lla, cov_reported=cov[1], horizontal_only=flat)
 
 
 def parse_origin(text: str) -> tuple[float, float, float]:

@@ -406,6 +406,7 @@ class ErrorStateIns:
         self._k = kernels.imu_constants(self.gravity_ms2, float(self._tau), *self._q_clk,
                                         self._sb2, self._q)
         self.gps_gate_nis = cfg.gps_gate_nis  # χ²(3) quantile at cfg.gps_gate_probability
+        self._gps_gate_2d = cfg.gps_gate_nis_dof(2)  # a 2-D fix's
         # the held reading: (t_ns, ω, f, its values as a list to compare), and for the kernel
         # u = (ω, ω̇, f, ḟ) (4, 3)
         self._hold: tuple[int, np.ndarray, np.ndarray, list[float]] | None = None
@@ -523,11 +524,14 @@ class ErrorStateIns:
         return Rm
 
     def update_gps(self, p_meas_enu: np.ndarray, R_meas: np.ndarray,
-                   lever_arm_body: np.ndarray | None = None) -> UpdateResult:
+                   lever_arm_body: np.ndarray | None = None,
+                   axes: tuple[int, ...] = (0, 1, 2)) -> UpdateResult:
         """Antenna fix ``z = p + R l + b_gps + w`` (ENU m; ``l``: antenna in the body frame,
         default 0). ``R_meas`` (3, 3) m² is the fix's covariance; with
         ``cfg.gps_covariance_includes_bias`` its white part (:func:`gps_white_covariance`) is used.
-        Rejected, changing nothing, when the NIS exceeds :attr:`gps_gate_nis`.
+        ``axes``: the ENU rows measured ((0, 1): a 2-D fix, east and north only).
+        Rejected, changing nothing, when the NIS exceeds the χ²(len(axes)) quantile at
+        ``cfg.gps_gate_probability`` (:attr:`gps_gate_nis` for three axes).
 
         Raises:
             DataError: non-finite values, or a covariance that is not positive definite.
@@ -538,8 +542,13 @@ class ErrorStateIns:
             Rm = gps_white_covariance(Rm, self.cfg.gps_bias_sigma_m)
         lever = _arr("lever arm", np.zeros(3) if lever_arm_body is None else lever_arm_body, (3,))
         h, H = gps_model(self._x, lever, self.N)
-        # y = z − h(x̂)
-        return self._update(z - h, H, Rm, self.gps_gate_nis)
+        ix = list(axes)
+        if not ix or len(set(ix)) != len(ix) or not set(ix) <= {0, 1, 2}:
+            raise PipelineError(f"ins update_gps: axes must be distinct 0-2, got {axes}")
+        gate = {3: self.gps_gate_nis, 2: self._gps_gate_2d}.get(len(ix)) \
+            or self.cfg.gps_gate_nis_dof(len(ix))
+        # y = z − h(x̂), on the measured rows
+        return self._update((z - h)[ix], H[ix], Rm[np.ix_(ix, ix)], gate)
 
     def update_body_velocity(self, v_meas_body: np.ndarray, R_meas: np.ndarray,
                              omega_body: np.ndarray, lever_arm_body: np.ndarray | None = None,

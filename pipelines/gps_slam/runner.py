@@ -278,6 +278,8 @@ class GpsSlamRun:
             return None
         if not fix.cov_reported:
             self.counts["fixes_fallback_covariance"] += 1
+        if fix.horizontal_only:
+            self.counts["fixes_2d"] += 1
         return fix
 
     # --- start --------------------------------------------------------------------------------
@@ -388,7 +390,12 @@ class GpsSlamRun:
         if self.ltp is not None:
             return self.ltp
         if self._peek_ltp is None:
-            self._peek_ltp = LocalTangentPlane(*lla)
+            lat, lon, h = lla
+            if not math.isfinite(h):  # a 2-D fix: no height to be tangent at
+                h = 0.0
+                self.notes.append("the first valid fix is 2-D (altitude NaN): the ENU frame is "
+                                  "tangent at height 0 m; --origin LAT,LON,ALT sets it")
+            self._peek_ltp = LocalTangentPlane(lat, lon, h)
         return self._peek_ltp
 
     def _epoch_fix(self, t_ns: int, epoch: r.GnssEpoch) -> tuple[gnss.Fix | None, np.ndarray]:
@@ -475,6 +482,8 @@ class GpsSlamRun:
                            lat_alt=(fix0.lat_deg, fix0.height_m))
         from_epoch = items[k0][0] == "gnss_raw"
         self.counts["gnss_epochs_used" if from_epoch else "fixes_used"] += 1
+        if fix0.horizontal_only:
+            self.counts["fixes_2d"] += 1
         if not from_epoch or not self._has_fixes:
             self._record_fix(fix0)
         self._finish_start(items, k0)
@@ -684,7 +693,7 @@ class GpsSlamRun:
             return True
         self._advance(t_ns)
         lever = self._gps_lever(record.header.frame_id)
-        res = self.ins.update_gps(fix.enu, fix.cov_enu, lever)
+        res = self.ins.update_gps(fix.enu, fix.cov_enu, lever, axes=fix.axes)
         self.counts["fixes_used" if res.accepted else "fixes_rejected_gate"] += 1
         if self.fix_listener is not None:
             self.fix_listener(fix, lever + self._l_imu)

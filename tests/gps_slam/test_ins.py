@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 from scipy.stats import chi2
 
-from formats.errors import ConfigError, DataError
+from formats.errors import ConfigError, DataError, PipelineError
 from pipelines import lie
 from pipelines.gps_slam import ins as I
 from pipelines.gps_slam.config import INS_RULES, InsConfig, chi2_cdf, chi2_ppf
@@ -456,3 +456,24 @@ def test_config_rules_cover_every_field_and_refuse_bad_values() -> None:
         InsConfig(nonholonomic=1)  # type: ignore[arg-type]
     # the documented conversion: 0.005 rad/s per sample at 100 Hz
     assert InsConfig().gyro_noise_density_radps_sqrthz == pytest.approx(0.005 / math.sqrt(100))
+
+
+def test_a_2d_fix_is_the_limit_of_an_unbounded_up_variance_and_gated_by_chi2_2() -> None:
+    """``update_gps(axes=(0, 1))`` gives what a 3-D fix with an up variance of 1e14 m² gives, and
+    leaves the up estimate to the rest of the filter; its gate is χ²(2) at the same level."""
+    R = np.diag([3.25, 3.25, 11.25])
+    two, three = _converged_filter(), _converged_filter()
+    R_far = R.copy()
+    R_far[2, 2] = 1e14
+    a = two.update_gps(np.array([0.5, -0.3, 80.0]), R, axes=(0, 1))
+    b = three.update_gps(np.array([0.5, -0.3, 0.0]), R_far)
+    assert a.accepted and b.accepted and a.dof == 2 and a.nis == pytest.approx(b.nis, abs=1e-9)
+    np.testing.assert_allclose(two.state.p_enu, three.state.p_enu, atol=1e-8)
+    np.testing.assert_allclose(two.P, three.P, atol=1e-8)
+    # an east offset whose NIS (15) lies between the χ²(2) and χ²(3) gates (13.8, 16.3)
+    unit = _converged_filter().update_gps(np.array([1.0, 0.0, 0.0]), R, axes=(0, 1)).nis
+    out = _converged_filter().update_gps(np.array([math.sqrt(15.0 / unit), 0.0, 0.0]), R,
+                                         axes=(0, 1))
+    assert not out.accepted and out.nis == pytest.approx(15.0)
+    with pytest.raises(PipelineError):
+        _converged_filter().update_gps(np.zeros(3), R, axes=(0, 0))

@@ -295,3 +295,39 @@ def test_a_log_without_gps_needs_gnss_none_and_then_dead_reckons_from_origin(
     np.testing.assert_allclose(track.enu, est.xyz, atol=1e-6)
     P = np.load(out / "covariance_ekfi.npz")["cov"]
     assert np.trace(P[-1, 3:5, 3:5]) > 10 * np.trace(P[len(P) // 10, 3:5, 3:5])
+
+
+def _rms(out: Path) -> float:
+    _, e = horizontal_errors(out / "trajectory_ekfi.tum", out / "ground_truth.tum")
+    return float(np.sqrt(np.mean(e ** 2)))
+
+
+@pytest.mark.parametrize("origin", [True, False])
+def test_2d_fixes_with_a_nan_altitude_update_east_and_north(sim, run: Path, tmp_path: Path,
+                                                             origin: bool) -> None:
+    """gpsd and receivers in 2-D mode publish NaN altitude (and a NaN up variance): such fixes
+    are used horizontally, not rejected, and the horizontal track is as good as with 3-D fixes."""
+    msgs = []
+    for topic, t, rec in sim:
+        if topic == "/gps/fix":
+            cov = np.array(rec.position_cov, dtype=np.float64).reshape(3, 3)
+            cov[2, :] = cov[:, 2] = np.nan
+            rec = _edit_fix(rec, altitude_m=float("nan"), position_cov=cov)
+        msgs.append((topic, t, rec))
+    log = write(tmp_path / "flat.mcap", msgs)
+    out = tmp_path / "o"
+    if origin:
+        m = run_ok(log, out, "--no-plots")
+    else:
+        res = scanloc("run", log, "--pipeline", "gps-slam", "--out", out, "--no-plots")
+        assert res.exit_code == 0, res.output
+        m = json.loads((out / "manifest.json").read_text())
+        assert any("2-D" in n and "--origin" in n for n in m["notes"])
+    c, ref = m["counts"], json.loads((run / "manifest.json").read_text())["counts"]
+    assert c["fixes_2d"] == c["fixes"] and c.get("fixes_not_finite", 0) == 0
+    assert c["fixes_used"] > 0.9 * c["fixes"] and m["status"] == "complete"
+    if origin:  # the ground truth is in the same frame only when the origin is given
+        assert _rms(out) < 1.2 * _rms(run) + 0.1, (_rms(out), _rms(run))
+        gps = read_tum(out / "trajectory_gps.tum")
+        assert np.allclose(gps.xyz[:, 2], 0.0, atol=0.01)  # placed on the frame's height
+    assert ref["fixes_used"] > 0.9 * ref["fixes"]

@@ -784,10 +784,12 @@ class VslamEkf:
 
     def update_gps(self, p_enu: Sequence[float], R_white: np.ndarray,
                    lever_arm_body: Sequence[float] | None = None, roll: float | None = None,
-                   pitch: float | None = None, gate_prob: float = 0.99) -> tuple[float, bool]:
-        """A GPS position fix ``z = p + R_G_body l + b_g + w``, ``cov(w) = R_white`` (3, 3).
+                   pitch: float | None = None, gate_prob: float = 0.99,
+                   axes: tuple[int, ...] = (0, 1, 2)) -> tuple[float, bool]:
+        """A GPS position fix ``z = p + R_G_body l + b_g + w``, ``cov(w) = R_white`` (3, 3), on
+        the ENU rows ``axes`` ((0, 1): a 2-D fix).
 
-        Gated by χ²(3) at ``gate_prob`` (``>= 1``: no gate). Returns ``(nis, accepted)``.
+        Gated by χ²(len(axes)) at ``gate_prob`` (``>= 1``: no gate). Returns ``(nis, accepted)``.
         """
         roll, pitch = self._attitude(roll, pitch)
         z = _arr("p_enu", p_enu, (3,))
@@ -800,10 +802,11 @@ class VslamEkf:
         Hs[:, :3] = np.eye(3)
         Hs[:, 3] = _E @ Rb @ lever  # ∂(R_G_body l)/∂ψ
         Hs[:, 4:] = np.eye(3)
+        ix = list(axes)
+        Hs, R, nu = Hs[ix], R[np.ix_(ix, ix)], (z - h)[ix]
         S = Hs @ self._P[:7, :7] @ Hs.T + R
-        nu = z - h
         nis = float(nu @ np.linalg.solve(S, nu))
-        if not nis <= chi2_quantile(gate_prob, 3):
+        if not nis <= chi2_quantile(gate_prob, len(ix)):
             return nis, False
         self._stacked_update(np.arange(7)[None], Hs[None], nu, R, "update_gps")
         return nis, True

@@ -185,12 +185,13 @@ class VisualSlam:
         self._roll, self._pitch = motion.roll, motion.pitch
 
     def gps(self, p_enu: np.ndarray, R_white: np.ndarray, lever_body: np.ndarray,
-            gate_prob: float | None) -> bool:
-        """A fix (ENU, white covariance) at the current time: position + GPS bias update."""
+            gate_prob: float | None, axes: tuple[int, ...] = (0, 1, 2)) -> bool:
+        """A fix (ENU, white covariance) at the current time: position + GPS bias update, on
+        the ENU rows ``axes`` ((0, 1): a 2-D fix)."""
         assert self.ekf is not None
         _, ok = self.ekf.update_gps(p_enu, R_white, lever_body, roll=self._roll,
                                     pitch=self._pitch, gate_prob=1.0 if gate_prob is None
-                                    else gate_prob)
+                                    else gate_prob, axes=axes)
         self.counts["fixes_used" if ok else "fixes_rejected_gate"] += 1
         return ok
 

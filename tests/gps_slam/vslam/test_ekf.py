@@ -599,3 +599,23 @@ def test_iterated_update_fixes_a_large_information_jump() -> None:
         out[it] = (np.linalg.norm(e), e @ np.linalg.solve(f.landmark_cov(i), e))
     assert out[3][0] < 0.2 * out[1][0]
     assert out[3][1] < chi2.ppf(0.99, 3) < out[1][1]
+
+
+def test_a_2d_fix_updates_east_and_north_as_a_fix_with_an_unbounded_up_variance() -> None:
+    """A 2-D fix (``axes=(0, 1)``) is the limit of a 3-D fix whose up variance grows without
+    bound: the same state and covariance; its gate is χ²(2)."""
+    lever = np.array([0.1, 0.2, 1.5])
+    R = np.array([[1.0, 0.3, 0.0], [0.3, 2.0, 0.0], [0.0, 0.0, 1.0]])
+    z = np.array([1.4, 1.7, 99.0])  # the up value must not matter
+    two, _ = _filter_with_landmarks()
+    far, _ = _filter_with_landmarks()
+    q2, ok2 = two.update_gps(z, R, lever, gate_prob=1.0, axes=(0, 1))
+    R_far = R.copy()
+    R_far[2, 2] = 1e14
+    q3, ok3 = far.update_gps(np.array([1.4, 1.7, 0.0]), R_far, lever, gate_prob=1.0)
+    assert ok2 and ok3 and q2 == pytest.approx(q3, abs=1e-9)
+    np.testing.assert_allclose(two.x, far.x, atol=1e-7)
+    np.testing.assert_allclose(two.P, far.P, atol=1e-7)
+    gated, _ = _filter_with_landmarks()
+    nis, ok = gated.update_gps(z, R, lever, gate_prob=0.5, axes=(0, 1))
+    assert ok == (nis <= chi2.ppf(0.5, 2))
