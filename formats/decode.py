@@ -256,7 +256,9 @@ def decode_pointcloud(msg: Any) -> r.PointCloud:
     return r.PointCloud(header_of(msg), height, width, fields, _bool(msg, "is_dense"))
 
 
-def _pixels(msg: Any) -> tuple[str, np.ndarray]:
+def _pixels(msg: Any, copy: bool = True) -> tuple[str, np.ndarray]:
+    """The encoding and the pixels in native byte order; ``copy=False``: a read-only view of
+    the message's bytes where they are already native and contiguous."""
     encoding = _str(msg, "encoding")
     if encoding not in IMAGE_ENCODINGS:
         raise DecodeError(f"Image encoding {encoding!r} not supported "
@@ -275,19 +277,21 @@ def _pixels(msg: Any) -> tuple[str, np.ndarray]:
     rows = np.frombuffer(data, dtype=np.uint8).reshape(height, step)[:, :row_bytes]
     px = np.ascontiguousarray(rows).view(dt).reshape((height, width, channels) if channels > 1
                                                      else (height, width))
-    return encoding, px.astype(dt.newbyteorder("="))
+    return encoding, px.astype(dt.newbyteorder("="), copy=copy)
 
 
 def decode_image(msg: Any) -> r.Image | r.DepthImage:
     """``sensor_msgs/Image`` -> :class:`DepthImage` (16UC1, 32FC1) or :class:`Image`."""
-    encoding, px = _pixels(msg)
-    if encoding not in DEPTH_ENCODINGS:
+    encoding = _str(msg, "encoding")
+    depth_px = encoding in DEPTH_ENCODINGS
+    encoding, px = _pixels(msg, copy=not depth_px)  # a depth image is converted: no copy first
+    if not depth_px:
         return r.Image(header_of(msg), encoding, px)
-    if encoding == "16UC1":
-        depth = px.astype(np.float32) / np.float32(1000.0)
+    if encoding == "16UC1":  # millimetres; in one pass, as px.astype(float32) / 1000 would
+        depth = np.divide(px, np.float32(1000.0), dtype=np.float32)
         depth[px == 0] = np.nan
     else:
-        depth = px.astype(np.float32)
+        depth = px.astype(np.float32)  # a copy: the message's bytes are read-only
         depth[~(np.isfinite(depth) & (depth > 0))] = np.nan
     return r.DepthImage(header_of(msg), encoding, depth)
 

@@ -52,7 +52,7 @@ from rosbags.highlevel import AnyReader, AnyReaderError
 from rosbags.rosbag1 import ReaderError as Bag1ReaderError
 from rosbags.rosbag2 import ReaderError as Bag2ReaderError
 
-from formats import cdr_fast
+from formats import cdr_fast, mcap_chunks
 from formats.decode import DECODERS, DecodeError, decode, normalize_msgtype
 from formats.errors import LogFormatError, UsageError
 from formats.records import TFMessage
@@ -277,7 +277,16 @@ class _McapBackend:
         """
         with contextlib.ExitStack() as stack:
             if self._reader is not None:
-                it = self._reader.iter_messages(topics=topics, log_time_order=log_time_order)
+                # chunks that do not overlap in time: read in order, the next one decompressed
+                # ahead (formats.mcap_chunks); else the library's merge
+                try:
+                    fast = mcap_chunks.messages_in_log_time(self.path, self._summary, topics) \
+                        if log_time_order else None
+                except MCAP_READ_ERRORS as err:  # a chunk index naming a channel that is not
+                    raise LogFormatError(self.path, f"unreadable MCAP region: "
+                                                    f"{_describe(err)}") from err
+                it = fast if fast is not None else self._reader.iter_messages(
+                    topics=topics, log_time_order=log_time_order)
             else:  # streaming: a fresh pass over the file's records
                 f = stack.enter_context(self.path.open("rb"))
                 it = NonSeekingReader(f, validate_crcs=True).iter_messages(
