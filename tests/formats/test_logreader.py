@@ -104,6 +104,22 @@ def test_image_step_padding_and_endianness(tmp_path, kit, encoding, pixels, bige
     kit.assert_same(m.record, img)
 
 
+@pytest.mark.parametrize("bigendian", [False, True])
+def test_every_16uc1_value_decodes_to_its_metres(tmp_path, kit, bigendian):
+    """All 65 536 millimetre values (a 256×256 image, padded rows, either byte order) give
+    float32(mm) / 1000, and 0 gives NaN: the lookup table against the arithmetic."""
+    mm = np.arange(65536, dtype=np.uint16).reshape(256, 256)
+    d16 = r.DepthImage(r.Header(1, "cam"), "16UC1", mm.astype(np.float32) / 1000)
+    path = kit.write_log(tmp_path / "d.mcap", "mcap", {}, [("/d16", d16, 1)],
+                         d16=ImageLayout(is_bigendian=bigendian, step=2 * 256 + 6))
+    with open_log(path) as log:
+        (m,) = log.messages({"a": "/d16"})
+    exp = mm.astype(np.float32) / np.float32(1000)
+    exp[0, 0] = np.nan
+    assert m.record.depth_m.dtype == np.float32 and m.record.depth_m.flags.writeable
+    np.testing.assert_array_equal(m.record.depth_m, exp)
+
+
 def test_depth_encodings_and_back_projection(tmp_path, kit):
     mm = np.array([[0, 1000, 2500], [1234, 0, 65535]], dtype=np.uint16)
     metres_f = np.array([[0.0, 1.5, np.nan], [np.inf, -1.0, 2.0]], dtype=np.float32)
