@@ -24,6 +24,7 @@ If the log turns out bad part-way (or on Ctrl-C), what was computed until then i
 from __future__ import annotations
 
 import contextlib
+import math
 import shlex
 import sys
 import time
@@ -33,7 +34,6 @@ from pathlib import Path
 from typing import Any
 
 import click
-import numpy as np
 
 from formats.errors import (
     DataError,
@@ -305,23 +305,24 @@ class GroundTruth:
         self.frame_id = ""
 
     def add(self, t_ns: int, record: Any) -> None:
-        from formats.poses import poses_of
-        from pipelines.common.rows import POSE_COLUMNS, Columns
-
         if self._cols is None:
+            from formats.poses import poses_of
+            from pipelines.common.rows import POSE_COLUMNS, Columns
+
             self._cols = Columns(POSE_COLUMNS, self._rows)
-        for p in poses_of(record):
-            q = np.asarray(p.quat_xyzw, dtype=np.float64)
-            norm = float(np.linalg.norm(q))
-            if not (np.all(np.isfinite(p.xyz)) and abs(norm - 1) <= QUAT_NORM_TOL):
-                raise DataError(f"ground-truth pose {list(p.xyz)} / quaternion {q.tolist()} "
+            self._poses_of = poses_of
+        for p in self._poses_of(record):  # a mocap stream at 100-200 Hz: scalar checks
+            xyz, q = p.xyz.tolist(), p.quat_xyzw.tolist()
+            norm = math.hypot(*q)
+            if not (math.isfinite(sum(xyz)) and abs(norm - 1) <= QUAT_NORM_TOL):
+                raise DataError(f"ground-truth pose {xyz} / quaternion {q} "
                                 f"(norm {norm:.6g}) is not a pose")
             self.frame_id = self.frame_id or p.parent
             # a message holding one pose is stamped by the reader's time source
             stamp = t_ns if not hasattr(record, "poses") else p.stamp_ns
             if self._last_ns is not None and stamp <= self._last_ns:
                 continue  # a republished Path: each pose once
-            self._cols.append_row({"t_ns": stamp, "xyz": p.xyz, "quat_xyzw": q / norm})
+            self._cols.append_row({"t_ns": stamp, "xyz": p.xyz, "quat_xyzw": p.quat_xyzw / norm})
             self._last_ns = stamp
 
     def trajectory(self, frame_id: str) -> Any:
