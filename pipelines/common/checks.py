@@ -70,6 +70,11 @@ def vector(size: int) -> Rule:
     return Rule("vector", size=size)
 
 
+def signs(size: int) -> Rule:
+    """``size`` values, each 1 or −1 (e.g. the wheels' count directions)."""
+    return Rule("vector", size=size, choices=(1, -1))
+
+
 def optional(rule: Rule) -> Rule:
     return dataclasses.replace(rule, optional=True)
 
@@ -137,6 +142,8 @@ def check(key: str, value: Any, rule: Rule) -> None:
         if not isinstance(value, (tuple, list)) or len(value) != rule.size \
                 or not all(_is_number(v) and _finite(v) for v in value):
             fail(f"expected {rule.size} finite numbers")
+        if rule.choices and not all(v in rule.choices for v in value):
+            fail(f"expected {rule.size} values, each {_words(rule.choices)}")
     else:
         if kind == "int" and not _is_int(value):
             fail("must be an integer")

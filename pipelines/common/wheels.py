@@ -6,6 +6,14 @@ ones when there are any), found in the first message, each side's averaged (a sk
 front and rear wheels). Consecutive samples give the forward speed and yaw rate over their interval
 (Berrabah et al. 2011, eq. 10): ``v = (v_l + v_r) / 2``, ``ω = (v_r − v_l) / κ2`` with each wheel's
 ``v = Δn / (κ1 Δt)``.
+
+Each side's counts are taken to grow when its wheel rolls forward (a ros_control joint state
+does so on both sides); a driver whose one side counts down going forward (a mirrored motor or
+axis) is read with ``wheel_signs`` (left, right: each 1 or −1). While ``wheel_signs`` is at its
+default, :class:`WheelDirections` watches the first ``DECIDE_TRAVEL_M`` of wheel travel: sides
+that turned opposite ways all that time — the robot spinning in place for several turns without
+moving — stop the run naming the key, where it would otherwise have made a wrong trajectory
+without a word.
 """
 
 from __future__ import annotations
@@ -18,6 +26,8 @@ from formats.errors import ConfigError, DataError, PipelineError
 
 MAX_SPEED_MPS = 100.0  # a twist beyond these is a bad sample (skipped with --skip-bad)
 MAX_RATE_RADPS = 100.0
+DECIDE_TRAVEL_M = 2.0  # wheel travel (mean of both sides) after which the directions are judged
+SPIN_FRACTION = 0.05  # forward travel below this fraction of the turning travel: spinning
 
 
 def wheel_joints(names: Sequence[str]) -> tuple[tuple[int, ...], tuple[int, ...]]:
@@ -98,21 +108,70 @@ class WholeCounts:
             self.done = True  # moved, in whole counts: they are counts
 
 
+class WheelDirections:
+    """Guards the sides' count directions while ``wheel_signs`` (``key``) is at its default.
+
+    Over the first :data:`DECIDE_TRAVEL_M` of wheel travel it sums the forward part
+    ``|Δl + Δr| / 2`` and the turning part ``|Δl − Δr| / 2`` of each interval (metres). With one
+    side counting backwards they swap: a robot driving forward seems to spin in place. Forward
+    travel below :data:`SPIN_FRACTION` of the turning travel is that (a real robot does not spin
+    several turns on the spot before it drives anywhere): a ``ConfigError`` naming the key and
+    the likely value (the side counting down while the other counts up is the reversed one, for
+    a robot that drove forward). Either way the check then stops."""
+
+    def __init__(self, key: str, kappa2_track_m: float) -> None:
+        self.key, self.kappa2 = key, kappa2_track_m
+        self._forward = self._turning = 0.0
+        self._left = 0.0  # the left side's net travel, m
+        self._last: tuple[float, float] | None = None
+        self.done = False
+
+    def check(self, left_m: float, right_m: float) -> None:
+        """Each sample's cumulative (left, right) wheel travel, m, in message order."""
+        if self.done:
+            return
+        last, self._last = self._last, (left_m, right_m)
+        if last is None:
+            return
+        d_left_m, d_right_m = left_m - last[0], right_m - last[1]
+        self._forward += abs(d_left_m + d_right_m) / 2
+        self._turning += abs(d_left_m - d_right_m) / 2
+        self._left += d_left_m
+        if self._forward + self._turning < DECIDE_TRAVEL_M:
+            return
+        self.done = True
+        if self._forward < SPIN_FRACTION * self._turning:
+            turns = 2 * self._turning / self.kappa2 / (2 * math.pi)
+            fix = "[1, -1]" if self._left > 0 else "[-1, 1]"
+            raise ConfigError(
+                f"wheel encoders: the left and right wheels turned opposite ways through the "
+                f"first {self._forward + self._turning:.1f} m of wheel travel (the robot would "
+                f"have spun {turns:.1f} turns in place and moved {self._forward:.2f} m): one "
+                f"side counts backwards? Set {self.key}={fix} (left, right; {self.key}=[1, 1] "
+                "set explicitly keeps the counts as they are)")
+
+
 class WheelEncoders:
     """Cumulative counts in, one twist per interval between consecutive samples out.
 
     ``kappa1_key``, ``kappa1_default``: κ1's configuration key and default; while κ1 is at its
     default the positions are checked to be counts (:class:`WholeCounts`); once set, they are
-    taken in its units.
+    taken in its units. ``signs`` (left, right): each side's counts are multiplied by its sign
+    (−1: counts down going forward); while ``signs`` is at ``signs_default`` under a
+    ``signs_key``, the directions are checked (:class:`WheelDirections`).
     """
 
     def __init__(self, kappa1_counts_per_m: float, kappa2_track_m: float, kappa1_key: str = "",
-                 kappa1_default: float | None = None) -> None:
+                 kappa1_default: float | None = None, signs: Sequence[float] = (1, 1),
+                 signs_key: str = "", signs_default: Sequence[float] = (1, 1)) -> None:
         self.kappa1, self.kappa2 = kappa1_counts_per_m, kappa2_track_m
         self._joints: tuple[tuple[int, ...], tuple[int, ...]] | None = None
         self._last: tuple[int, float, float] | None = None  # (t_ns, left, right) taken
         self._units = WholeCounts(kappa1_key) \
             if kappa1_key and kappa1_counts_per_m == kappa1_default else None
+        self._signs = (float(signs[0]), float(signs[1]))
+        self._directions = WheelDirections(signs_key, kappa2_track_m) \
+            if signs_key and tuple(signs) == tuple(signs_default) else None
 
     def counts(self, js: r.JointState) -> tuple[float, float] | None:
         """The (left, right) counts of a sample, ``None`` if it has too few positions.
@@ -131,7 +190,9 @@ class WheelEncoders:
             raise DataError(f"wheel encoder counts must be finite, got {left!r}, {right!r}")
         if self._units is not None:
             self._units.check(left, right)
-        return left, right
+        if self._directions is not None:
+            self._directions.check(left / self.kappa1, right / self.kappa1)
+        return self._signs[0] * left, self._signs[1] * right
 
     def interval(self, t_ns: int, left: float, right: float) -> tuple[int, float, float] | None:
         """Take the counts at ``t_ns``: ``(t_prev_ns, v, ω)`` over the interval since the previous

@@ -174,7 +174,8 @@ class GpsSlamRun:
         self.dropped = Columns(FIX_COLUMNS, rows)
         self._imu_last: tuple[np.ndarray, np.ndarray] | None = None
         self._wheels = WheelEncoders(cfg.kappa1_counts_per_m, cfg.kappa2_track_m,
-                                     "kappa1_counts_per_m", GpsSlamRunConfig.kappa1_counts_per_m)
+                                     "kappa1_counts_per_m", GpsSlamRunConfig.kappa1_counts_per_m,
+                                     cfg.wheel_signs, "wheel_signs", GpsSlamRunConfig.wheel_signs)
         self._twist_last = (0.0, 0.0)  # the odometry held between samples (no IMU)
         self._R_body_imu: np.ndarray | None = None
         self._l_imu = np.zeros(3)  # IMU position in the body frame
@@ -359,7 +360,8 @@ class GpsSlamRun:
             return None
         if self.odometry_source == "odom":
             return float(np.mean([rec.angular[2] for _, rec in odo]))
-        wheels = WheelEncoders(self.cfg.kappa1_counts_per_m, self.cfg.kappa2_track_m)
+        wheels = WheelEncoders(self.cfg.kappa1_counts_per_m, self.cfg.kappa2_track_m,
+                               signs=self.cfg.wheel_signs)
         c0, c1 = wheels.counts(odo[0][1]), wheels.counts(odo[-1][1])
         dt = (odo[-1][0] - odo[0][0]) * 1e-9
         if c0 is None or c1 is None or dt <= 0:

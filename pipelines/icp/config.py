@@ -18,6 +18,7 @@ from pipelines.common.checks import (
     integer,
     number,
     optional,
+    signs,
 )
 
 MAX_RADIUS_PX = 100  # a 201x201-pixel window is already far wider than any plane patch of a scan
@@ -75,6 +76,7 @@ ICP_RULES: dict[str, Rule] = {
     "cv_sigma_mu_mps": number(ge=0),
     "kappa1_counts_per_m": number(gt=0),
     "kappa2_track_m": number(gt=0),
+    "wheel_signs": signs(2),
     "transition": choice("expm", "first_order"),
 }
 
@@ -156,6 +158,9 @@ class IcpConfig:
             zero, as the simulator does); 1 / wheel radius for wheel joints in radians (at the
             default, positions that are not whole counts stop the run naming this key).
         kappa2_track_m: distance between the wheel-ground contact points (paper: 0.44 m).
+        wheel_signs: (left, right) direction of each side's counts: 1 counts up rolling forward,
+            −1 down (a mirrored motor or joint axis). At the default a robot that seems to spin
+            in place through its first 2 m of wheel travel stops the run naming this key.
         transition: ``"expm"`` (Φ = expm(A dt)) or ``"first_order"`` (Φ = I + A dt).
     """
 
@@ -196,6 +201,7 @@ class IcpConfig:
     cv_sigma_mu_mps: float = 0.5
     kappa1_counts_per_m: float = 7880.0
     kappa2_track_m: float = 0.44
+    wheel_signs: tuple[int, int] = (1, 1)
     transition: str = "expm"
 
     def __post_init__(self) -> None:

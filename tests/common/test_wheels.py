@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 import pytest
 
@@ -57,3 +59,52 @@ def test_a_skid_steer_robot_s_wheels_are_averaged_per_side_and_other_joints_igno
     assert wheel_joints(("left_wheel", "left_caster_wheel", "right_wheel")) == ((0,), (2,))
     with pytest.raises(PipelineError, match=r"need joints named \*left\* and \*right\*"):
         wheel_joints(("front_left_wheel", "rear_left_wheel"))
+
+
+def _drive(enc: WheelEncoders, steps: list[tuple[float, float]]) -> list[tuple[float, float]]:
+    """Feed cumulative (left, right) counts; the counts ``enc`` returns."""
+    return [enc.counts(_js(left, right)) for left, right in steps]
+
+
+def _path(d_left: float, d_right: float, n: int, start=(0.0, 0.0)) -> list[tuple[float, float]]:
+    return [(start[0] + k * d_left, start[1] + k * d_right) for k in range(n + 1)]
+
+
+KAPPA1 = 1000.0  # counts per metre
+
+
+def test_one_side_counting_backwards_is_a_config_error_naming_the_fix() -> None:
+    """Driving straight with the right side counting down looks like spinning in place: at
+    2 m of wheel travel the run stops with the key and the value that reads it forward."""
+    for d_left, d_right, fix in [(10.0, -10.0, "[1, -1]"), (-10.0, 10.0, "[-1, 1]")]:
+        enc = WheelEncoders(KAPPA1, 0.44, signs_key="wheel_signs")
+        _drive(enc, _path(d_left, d_right, 150))  # 1.5 m: not judged yet
+        with pytest.raises(ConfigError, match=rf"turned opposite ways.*spun 1\.4 turns.*"
+                                              rf"wheel_signs={re.escape(fix)}"):
+            _drive(enc, _path(d_left, d_right, 60, (150 * d_left, 150 * d_right)))
+
+
+def test_forward_driving_and_a_half_turn_on_the_spot_pass_and_the_check_ends() -> None:
+    enc = WheelEncoders(KAPPA1, 0.44, signs_key="wheel_signs")
+    spin = _path(5.0, -5.0, 140)  # 0.7 m a side: a half turn on the spot first
+    _drive(enc, spin + _path(10.0, 10.0, 200, spin[-1])[1:])
+    assert enc._directions is not None and enc._directions.done
+    last = spin[-1][0] + 2000.0, spin[-1][1] + 2000.0
+    _drive(enc, _path(10.0, -10.0, 400, last))  # spinning later is no longer judged
+
+
+def test_wheel_signs_turn_a_side_around_and_set_ones_are_not_checked() -> None:
+    enc = WheelEncoders(KAPPA1, 0.44, signs=(1, -1), signs_key="wheel_signs")
+    got = _drive(enc, _path(10.0, -10.0, 400))
+    assert got[-1] == (4000.0, 4000.0) and enc._directions is None
+    kept = WheelEncoders(KAPPA1, 0.44, signs=(1, 1), signs_key="wheel_signs",
+                         signs_default=(1, -1))  # [1, 1] set explicitly: taken as it is
+    assert _drive(kept, _path(10.0, -10.0, 400))[-1] == (4000.0, -4000.0)
+
+
+@pytest.mark.parametrize("value", [(1, 0), (1, -2), (1,), (1.0, float("nan"))])
+def test_wheel_signs_must_be_two_values_each_one_or_minus_one(value) -> None:
+    from pipelines.lines.runconfig import LinesRunConfig
+
+    with pytest.raises(ConfigError, match="wheel_signs"):
+        LinesRunConfig(wheel_signs=value)

@@ -331,3 +331,20 @@ def test_2d_fixes_with_a_nan_altitude_update_east_and_north(sim, run: Path, tmp_
         gps = read_tum(out / "trajectory_gps.tum")
         assert np.allclose(gps.xyz[:, 2], 0.0, atol=0.01)  # placed on the frame's height
     assert ref["fixes_used"] > 0.9 * ref["fixes"]
+
+
+def test_a_wheel_that_counts_backwards_stops_the_run_and_wheel_signs_reads_it(
+        sim, run: Path, tmp_path: Path) -> None:
+    """The right side's counts negated (a mirrored motor): the robot seems to spin in place, a
+    one-line error names ``wheel_signs``; with ``wheel_signs=[1, -1]`` the run is the plain one."""
+    msgs = [(topic, t, _edit_fix(rec, position=rec.position * np.array([1.0, -1.0])))
+            if topic == "/wheel_encoders" else (topic, t, rec) for topic, t, rec in sim]
+    log = write(tmp_path / "mirrored.mcap", msgs)
+    res = scanloc("run", log, "--pipeline", "gps-slam", "--origin", ORIGIN, "--no-plots",
+                  "--out", tmp_path / "bad")
+    assert res.exit_code == 2, res.output
+    assert "turned opposite ways" in res.output and "wheel_signs=[1, -1]" in res.output
+    assert len(res.output.strip().splitlines()) == 1
+    run_ok(log, tmp_path / "ok", "--no-plots", "--set", "wheel_signs=[1, -1]")
+    np.testing.assert_array_equal(read_tum(tmp_path / "ok" / "trajectory_ekfi.tum").xyz,
+                                  read_tum(run / "trajectory_ekfi.tum").xyz)
