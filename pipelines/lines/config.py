@@ -36,7 +36,7 @@ LINES_RULES: dict[str, Rule] = {
     "bootstrap_max_gap_steps": number(gt=0),
     "bootstrap_chi2_prob": optional(number(gt=0, lt=1, note="a χ² probability; none disables")),
     "gate_sigma": number(gt=0),
-    "range_sigma": choice("intensity", "fixed", "quadratic"),
+    "range_sigma": choice("auto", "intensity", "fixed", "quadratic"),
     "range_sigma_fallback": choice("fixed", "quadratic"),
     "intensity_gain_m": number(gt=0),
     "intensity_sigma_axis": choice("range", "depth"),
@@ -100,8 +100,13 @@ class LinesConfig:
             deviations"; the value is not given). 3.0 (g² = 9, P = 0.9973 for χ²(1)).
         range_sigma: per-sample range σ_r: ``"intensity"`` (Appendix B: σ_r = k r² / I, the
             detector σ ∝ 1/I scaled by the triangulation gain ∝ r²), ``"fixed"``
-            (``sigma_fixed_m``), ``"quadratic"`` (σ_r = a + b r + c r², ``sigma_quadratic``).
-            Used when a scan brings no σ_r of its own.
+            (``sigma_fixed_m``), ``"quadratic"`` (σ_r = a + b r + c r², ``sigma_quadratic``) or
+            ``"auto"`` (the default): in a ``scanloc run``, ``"intensity"`` for a scanner on an
+            articulated head (the paper's sensor, whose intensity is the calibrated detector
+            signal) and ``"fixed"`` for an ordinary 2-D scanner (head ``fixed``: a SICK's or
+            Hokuyo's intensities are in its driver's units, which ``intensity_gain_m`` was not
+            calibrated for); a tracker used on its own reads it as ``"intensity"``. Used when
+            a scan brings no σ_r of its own.
         range_sigma_fallback: the model for a sample without a usable intensity (no intensity
             channel, or I ≤ 0 / not finite) under ``range_sigma = "intensity"``.
         intensity_gain_m: k of σ_r = k r² / I (m⁻¹ times intensity units). The ``laser-lines``
@@ -205,7 +210,7 @@ class LinesConfig:
     bootstrap_max_gap_steps: float = 4.0
     bootstrap_chi2_prob: float | None = 0.999
     gate_sigma: float = 3.0
-    range_sigma: Literal["intensity", "fixed", "quadratic"] = "intensity"
+    range_sigma: Literal["auto", "intensity", "fixed", "quadratic"] = "auto"
     range_sigma_fallback: Literal["fixed", "quadratic"] = "fixed"
     intensity_gain_m: float = 1.25
     intensity_sigma_axis: Literal["range", "depth"] = "range"

@@ -39,7 +39,7 @@ import math
 import time
 from collections import Counter, deque
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -569,11 +569,29 @@ class LinesRun:
             return np.interp((t - t0).astype(float), (ts - t0).astype(float), yaws_u), ok
         return np.zeros(t.shape), True
 
+    def _resolve_range_sigma(self, scan: r.LaserScan) -> None:
+        """``tracker.range_sigma = "auto"``: the detector-signal calibration of Appendix B for
+        a scanner on an articulated head (the paper's sensor), a fixed σ for an ordinary 2-D
+        scanner, whose intensities are in its driver's units (said in a note when it has
+        them)."""
+        tcfg = self.tracker.config
+        if tcfg.range_sigma != "auto":
+            return
+        model = "fixed" if self.head_mode == "fixed" else "intensity"
+        self.tracker.config = replace(tcfg, range_sigma=model)
+        if model == "fixed" and len(scan.intensities):
+            self.notes.append(
+                f"a fixed 2-D scanner: range σ {tcfg.sigma_fixed_m:g} m for every sample "
+                "(tracker.sigma_fixed_m); its intensities are in the driver's units and are not "
+                "used (tracker.range_sigma=intensity with tracker.intensity_gain_m calibrated "
+                "for this scanner uses them)")
+
     def _step(self, p: _Pending) -> None:
         scan = p.scan
         if self._geom is None:
             self.laser_frame = scan.header.frame_id
             self._geom = self._geometry(scan.header.frame_id, p.t_ns)
+            self._resolve_range_sigma(scan)
             if float(scan.time_increment) == 0.0:
                 self.notes.append("LaserScan time_increment is 0: each scan's beams are taken "
                                   "as simultaneous (at its header stamp)")

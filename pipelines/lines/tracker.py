@@ -382,7 +382,7 @@ class LineTracker:
             return coef
         model = cfg.range_sigma
         use_fallback = np.ones(n, dtype=bool)
-        if model == "intensity":
+        if model in ("intensity", "auto"):  # "auto" is the runner's to resolve: intensity here
             if scan.intensities is not None:
                 inten = scan.intensities
                 with np.errstate(invalid="ignore", divide="ignore", over="ignore"):

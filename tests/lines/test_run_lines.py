@@ -397,3 +397,23 @@ def test_a_head_laser_tilted_or_turned_over_is_degraded(tmp_path: Path, quat_xyz
     m = _run_variant(tmp_path, msgs)
     assert m["head"] == "joint" and m["status"] == "degraded"
     assert [d for d in m["degraded"] if said in d and "laser" in d], m["degraded"]
+
+
+def test_a_fixed_scanner_s_intensities_are_not_read_as_the_paper_s_detector_signal(
+        building_log: Path, building_run: Path, paper_run: Path) -> None:
+    """``tracker.range_sigma = "auto"``: an ordinary 2-D scanner (head ``fixed``) gets the fixed
+    σ whatever units its driver's intensities are in — the default run on the building log is
+    the ``planar`` preset's run, with a note — while the paper's head-mounted laser keeps the
+    intensity calibration of Appendix B."""
+    import pyarrow.parquet as pq
+
+    out = building_log.parent / "default"
+    res = scanloc("run", building_log, "--pipeline", "lines", "--no-plots", "--out", out)
+    assert res.exit_code == 0, res.output
+    m = manifest(out)
+    assert m["head"] == "fixed" and any("intensities are in the driver's units" in n
+                                        for n in m["notes"])
+    ours = pq.read_table(out / "tracks.parquet").to_pandas()
+    planar = pq.read_table(building_run / "tracks.parquet").to_pandas()
+    assert len(ours) > 100 and ours.equals(planar)
+    assert not any("driver's units" in n for n in manifest(paper_run)["notes"])
