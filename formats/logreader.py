@@ -611,6 +611,14 @@ class Log:
         st.bad += 1
         log.debug("%s: topic %s message #%d rejected: %s", self.path, m.topic, m.index, reason)
 
+    def reject_held(self, topic: str, reason: str) -> None:
+        """The consumer could not use a message of ``topic`` it had held and cannot name by
+        index (it replayed it later): count it as bad (not used)."""
+        st = self.stats.setdefault(topic, TopicStats())
+        st.used -= 1
+        st.bad += 1
+        log.debug("%s: topic %s, a held message rejected: %s", self.path, topic, reason)
+
     def messages(self, roles: Mapping[str, str]) -> Iterator[Message]:
         """Decoded messages of the role topics, merged in ``t_ns`` order.
 

@@ -214,10 +214,19 @@ def run_pipeline(spec: registry.PipelineSpec, log_path: Path, cfg: Any, options:
                         try:
                             used = _feed(m, runner, frames, gt)
                         except DataError as err:  # bad values (or a message the pipeline cannot take)
+                            held = _held_elsewhere(err, m)
                             if not log_kwargs["skip_bad"]:
+                                if held:  # an earlier message, held until the run could start
+                                    raise LogFormatError(
+                                        log_path, f"the message stamped {held[1]} ns (held "
+                                        f"until the run could start): {err}",
+                                        topic=read.get(held[0], held[0])) from err
                                 raise LogFormatError(log_path, str(err), topic=m.topic,
                                                      index=m.index) from err
-                            log.reject(m, str(err))
+                            if held:
+                                log.reject_held(read.get(held[0], held[0]), str(err))
+                            else:
+                                log.reject(m, str(err))
                             continue
                         if not used:
                             log.reject(m, f"not usable by the {spec.name} pipeline")
@@ -278,6 +287,13 @@ def _at_final_path(exc: BaseException, staging: Path, final: Path) -> None:
     exc.args = tuple(a.replace(old, new) if isinstance(a, str) else a for a in exc.args)
     if isinstance(getattr(exc, "path", None), str):
         exc.path = exc.path.replace(old, new)  # type: ignore[attr-defined]
+
+
+def _held_elsewhere(err: Exception, m: Any) -> tuple[str, int] | None:
+    """``(role, t_ns)`` of the held input a runner was replaying when ``err`` came
+    (``pipelines.common.startup.replaying``), when that is another message than ``m``."""
+    held = getattr(err, "held", None)
+    return held if held is not None and tuple(held) != (m.role, m.t_ns) else None
 
 
 def _feed(m: Any, runner: registry.Runner, frames: Any, gt: GroundTruth) -> bool:

@@ -11,10 +11,27 @@ when the awaited message is late or never comes.
 
 from __future__ import annotations
 
+import contextlib
 from collections import deque
+from collections.abc import Iterator
 from typing import Any
 
+from formats.errors import DataError
+
 Held = tuple[str, int, Any]  # role, t_ns, record
+
+
+@contextlib.contextmanager
+def replaying(role: str, t_ns: int) -> Iterator[None]:
+    """Around the dispatch of a held input: a ``DataError`` it raises (of whatever class) gets
+    ``held = (role, t_ns)``, so that the error can name that input rather than the message
+    whose arrival released the hold, which is the one being fed."""
+    try:
+        yield
+    except DataError as err:
+        if getattr(err, "held", None) is None:
+            err.held = (role, int(t_ns))  # type: ignore[attr-defined]
+        raise
 
 
 class StartHold:

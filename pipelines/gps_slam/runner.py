@@ -46,7 +46,7 @@ from formats.errors import DataError, PipelineError, TopicError, UsageError
 from pipelines import lie
 from pipelines.common.frames import FrameTree, same_frame
 from pipelines.common.rows import Columns, RowsFactory
-from pipelines.common.startup import StartHold
+from pipelines.common.startup import StartHold, replaying
 from pipelines.common.wheels import MAX_RATE_RADPS, MAX_SPEED_MPS, WheelEncoders, wheel_twist
 from pipelines.geodesy import LocalTangentPlane, ecef_to_geodetic, normal_gravity_ms2
 from pipelines.gps_slam import gnss, pseudorange
@@ -544,7 +544,8 @@ class GpsSlamRun:
         # the held inputs after the first fix are replayed; the ones before it only aligned
         self.counts["inputs_before_start"] += k0
         for role, t, rec in items[k0 + 1:]:
-            self._dispatch(role, t, rec)
+            with replaying(role, t):
+                self._dispatch(role, t, rec)
         while self.hold:
             self.hold.pop()
         self._solutions.clear()

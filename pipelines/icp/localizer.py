@@ -76,6 +76,9 @@ class IcpRunConfig:
             with a note; left at its default, a guess with no lever arm, it also makes the run
             ``degraded``), ``tf`` (the log's TF; an error when it has no such transform) or
             ``config`` (``camera_xyz_rpy`` whatever the log holds).
+        camera_intrinsics: ``(fx, fy, cx, cy)`` in pixels of the depth image, used instead of
+            the log's ``CameraInfo`` (which may then be absent): a log recorded without its
+            camera_info topic, or with an uncalibrated all-zero K. ``None``: the CameraInfo.
         body_frame: the robot body frame of the extrinsic lookup.
         aggregate_map: add scans with enough novel content to the map (``icp.novelty_*``):
             ``auto`` only when the map is built from the first scan (a prior map is trusted as
@@ -112,6 +115,7 @@ class IcpRunConfig:
     initial_pose_xyz_rpy: tuple[float, float, float, float, float, float] = (0.0,) * 6
     camera_xyz_rpy: tuple[float, float, float, float, float, float] = DEFAULT_CAMERA_XYZ_RPY
     camera_extrinsic: str = "auto"
+    camera_intrinsics: tuple[float, float, float, float] | None = None
     body_frame: str = "base_link"
     aggregate_map: str = "auto"
     yaw_search_sigma_deg: float | None = 10.0
@@ -138,6 +142,7 @@ class IcpRunConfig:
             "initial_pose_xyz_rpy": rules.vector(6),
             "camera_xyz_rpy": rules.vector(6),
             "camera_extrinsic": rules.choice("auto", "tf", "config"),
+            "camera_intrinsics": rules.optional(rules.vector(4)),
             "body_frame": rules.Rule("text"),
             "aggregate_map": rules.choice("auto", "always", "never"),
             "yaw_search_sigma_deg": rules.optional(rules.number(ge=0)),
@@ -146,6 +151,9 @@ class IcpRunConfig:
             "seed": rules.integer(ge=0, note="NumPy seeds are non-negative"),
             "scan_workers": rules.choice(0, 1),
         })
+        if self.camera_intrinsics is not None and not min(self.camera_intrinsics[:2]) > 0:
+            raise rules.config_error("camera_intrinsics", "fx and fy must be > 0, got "
+                                     f"{list(self.camera_intrinsics)}")
 
     @classmethod
     def paper(cls) -> IcpRunConfig:

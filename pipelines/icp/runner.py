@@ -49,7 +49,7 @@ from formats.poses import pose_matrix
 from pipelines import lie
 from pipelines.common.frames import FrameTree, optical_frame_mismatch, same_frame
 from pipelines.common.rows import RowsFactory
-from pipelines.common.startup import StartHold
+from pipelines.common.startup import StartHold, replaying
 from pipelines.common.wheels import MAX_RATE_RADPS, MAX_SPEED_MPS, WheelEncoders
 from pipelines.icp import inputs
 from pipelines.icp.config import IcpConfig
@@ -156,6 +156,9 @@ class IcpRun:
         self._last_wheels: tuple[int, float, float] | None = None  # the last counts taken
         self.rows = rows
         self.notes: list[str] = []
+        if cfg.camera_intrinsics is not None:
+            self.notes.append(f"depth intrinsics fx, fy, cx, cy = {list(cfg.camera_intrinsics)} "
+                              "from camera_intrinsics (the log's CameraInfo is not used)")
         self.degraded: list[str] = []  # why the result should not be trusted as it is
         # the IMU's mount in body_frame (None until its first sample; False: its gyro is unused)
         self._R_body_imu: np.ndarray | bool | None = None
@@ -217,7 +220,8 @@ class IcpRun:
                 if not self._resolve_extrinsic(record.header.frame_id, may_wait):
                     return
             self._hold.pop()
-            self._dispatch(role, t_ns, record)
+            with replaying(role, t_ns):
+                self._dispatch(role, t_ns, record)
 
     def _start(self, t_first_ns: int) -> None:
         if self.initial is not None:
@@ -276,7 +280,12 @@ class IcpRun:
         return True
 
     def _dispatch(self, role: str, t_ns: int, record: Any) -> bool:
+        if role == "depth_image" and self.cfg.camera_intrinsics is not None:
+            self._scan(t_ns, DepthScan(record.depth_m, *map(float, self.cfg.camera_intrinsics)))
+            return True
         if role == "camera_info":
+            if self.cfg.camera_intrinsics is not None:
+                return True  # camera_intrinsics set: the log's CameraInfo is not used
             self.camera_info = record
             if self.pending_depth is not None:
                 t_d, depth = self.pending_depth
@@ -574,10 +583,11 @@ def make_runner(ctx: RunContext) -> IcpPipeline:
     roles = dict(ctx.roles)
     if "depth_points" in roles and "depth_image" in roles and "depth_image" not in ctx.overrides:
         del roles["depth_image"]  # both present: the organized cloud is used
-    if "depth_image" in roles and "camera_info" not in roles:
-        raise TopicError(f"{ctx.log_path}: depth image {roles['depth_image']} has no CameraInfo "
-                         "topic; use --topic camera_info=/name")
     cfg: IcpRunConfig = ctx.cfg
+    if "depth_image" in roles and "camera_info" not in roles and cfg.camera_intrinsics is None:
+        raise TopicError(f"{ctx.log_path}: depth image {roles['depth_image']} has no CameraInfo "
+                         "topic; use --topic camera_info=/name, or give the intrinsics with "
+                         "--set camera_intrinsics=[fx,fy,cx,cy]")
     # the scan worker starts first: it loads its kernels while this process loads the map
     worker = ScanWorker(cfg.icp) if cfg.scan_workers == 1 and (os.cpu_count() or 1) >= 2 else None
     try:

@@ -449,8 +449,49 @@ def test_log_without_depth_topic(short_sim, short_dir: Path, tmp_path: Path) -> 
                         [m for m in short_sim[0] if m[0] != "/camera/depth/camera_info"])
     res = scanloc("run", no_info, "--pipeline", "icp", "--out", tmp_path / "o2",
                   "--map", short_dir / "map.ply")
-    one_line_error(res, 2, DEPTH, "has no CameraInfo topic")
+    one_line_error(res, 2, DEPTH, "has no CameraInfo topic", "camera_intrinsics=[fx,fy,cx,cy]")
     assert not (tmp_path / "o2").exists()
+
+
+def test_camera_intrinsics_stand_in_for_a_missing_or_uncalibrated_camera_info(
+        short_sim, short_dir: Path, short_mcap: Path, tmp_path: Path) -> None:
+    """A log recorded without its camera_info, or with an all-zero K (an uncalibrated driver):
+    ``camera_intrinsics`` gives fx, fy, cx, cy, and the run equals the one on the CameraInfo."""
+    import dataclasses
+
+    info = next(rec for topic, _, rec in short_sim[0] if topic == "/camera/depth/camera_info")
+    K = info.K
+    given = "camera_intrinsics=[" + ",".join(
+        repr(float(v)) for v in (K[0, 0], K[1, 1], K[0, 2], K[1, 2])) + "]"
+    args = ("--filter", "iekf", "--no-plots", "--map", short_dir / "map.ply")
+    no_info = write_log(tmp_path / "noinfo.mcap",
+                        [m for m in short_sim[0] if m[0] != "/camera/depth/camera_info"])
+    zero_k = write_log(tmp_path / "zerok.mcap", [
+        (topic, t, dataclasses.replace(rec, K=np.zeros((3, 3))))
+        if topic == "/camera/depth/camera_info" else (topic, t, rec)
+        for topic, t, rec in short_sim[0]])
+    res = scanloc("run", zero_k, "--pipeline", "icp", "--out", tmp_path / "bad", *args)
+    # found when the held first frame is replayed at the first ground-truth pose: named as the
+    # depth frame it is, not as that pose
+    one_line_error(res, 3, f"topic {DEPTH}: the message stamped", "non-positive focal lengths")
+    assert "/mocap/pose" not in res.output
+    run_ok(short_mcap, tmp_path / "plain", *args)
+    plain = read_tum(tmp_path / "plain" / "trajectory_iekf.tum").xyz
+    for name, log in (("noinfo", no_info), ("zerok", zero_k)):
+        m = run_ok(log, tmp_path / name, *args, "--set", given)
+        assert m["status"] == "complete" and any("from camera_intrinsics" in n for n in m["notes"])
+        np.testing.assert_array_equal(read_tum(tmp_path / name / "trajectory_iekf.tum").xyz, plain)
+    res = scanloc("run", no_info, "--pipeline", "icp", "--out", tmp_path / "neg", *args,
+                  "--set", "camera_intrinsics=[0,525,319.5,239.5]")
+    one_line_error(res, 2, "camera_intrinsics", "fx and fy must be > 0")
+    # only the first CameraInfo uncalibrated, --skip-bad: the held first frame is the one counted
+    first_zero = write_log(tmp_path / "firstzero.mcap", _replace_nth(
+        short_sim[0], "/camera/depth/camera_info", 0,
+        lambda rec: dataclasses.replace(rec, K=np.zeros((3, 3)))))
+    m = run_ok(first_zero, tmp_path / "skip", *args, "--skip-bad")
+    assert m["status"] == "complete" and m["topics"][DEPTH]["bad"] == 1
+    assert m["topics"]["/mocap/pose"]["bad"] == 0
+    assert m["counts"]["scans"] == len([1 for tp, _, _ in short_sim[0] if tp == DEPTH]) - 1
 
 
 def _run_truncated(short_mcap: Path, short_dir: Path, tmp_path: Path) -> Path:
