@@ -524,6 +524,51 @@ def _ros2_ranges(path: Path) -> dict[str, tuple[int | None, int | None]]:
 # --- the log ---------------------------------------------------------------------------------
 
 
+MAX_CLOCK_SKEW_S = 10.0  # header stamps further than this from another topic's, against
+CLOCK_PROBE_MESSAGES = 3  # the recording time: another clock (median of each topic's first few)
+
+
+class ClockCheck:
+    """Header stamps on another clock than the rest of the log (a device clock never synced,
+    a machine in another time base): merged by header time, such a topic's messages land at
+    the wrong place among the others and the run fuses them wrongly without a word.
+
+    Each topic's clock offset is the median, over its first :data:`CLOCK_PROBE_MESSAGES`
+    messages, of header stamp − recording (log) time; two topics whose offsets differ by more
+    than :data:`MAX_CLOCK_SKEW_S` stop the read naming both. A log re-recorded in sim time
+    shifts every topic alike and passes. TF topics (static transforms keep old stamps), zero
+    stamps and topics with fewer messages than the probe (a latched message) are not judged.
+    """
+
+    def __init__(self, path: Path, counts: Mapping[str, int]) -> None:
+        self.path, self._counts = path, counts
+        self._probe: dict[str, list[int]] = {}
+        self._offsets: dict[str, float] = {}  # topic -> its clock offset, ns
+
+    def see(self, topic: str, record: Any, t_ns: int, log_ns: int) -> None:
+        probe = self._probe.get(topic)
+        if probe is None:
+            if topic in self._offsets or isinstance(record, TFMessage) or \
+                    self._counts.get(topic, 0) < CLOCK_PROBE_MESSAGES:
+                return
+            probe = self._probe[topic] = []
+        if not _record_stamp(record):  # no header, or a zero stamp (read at its log time)
+            return
+        probe.append(t_ns - log_ns)
+        if len(probe) < CLOCK_PROBE_MESSAGES:
+            return
+        del self._probe[topic]
+        offset = float(sorted(probe)[len(probe) // 2])
+        for other, off in self._offsets.items():
+            if abs(offset - off) > MAX_CLOCK_SKEW_S * 1e9:
+                raise LogFormatError(
+                    self.path, f"header stamps {offset * 1e-9:+.3f} s from their recording time "
+                    f"where topic {other}'s are {off * 1e-9:+.3f} s: the two run on different "
+                    "clocks (a device clock not synced?); --time-source log orders every message "
+                    "by its recording time instead", topic=topic)
+        self._offsets[topic] = offset
+
+
 class Log:
     """An open log; create with :func:`open_log`."""
 
@@ -650,6 +695,8 @@ class Log:
         # decode() would call for the type
         decoders = {t: DECODERS[normalize_msgtype(mt)] for t, mt in msgtypes.items()}
         stats = self.stats
+        clocks = ClockCheck(self.path, {t.name: t.count for t in self.topics}) \
+            if self.time_source == "header" else None
         raw = self._backend.iter_raw(set(topic_roles))
         while True:
             try:
@@ -673,6 +720,8 @@ class Log:
                 # and propagates
                 record = decoders[topic](deser())
                 t_ns = self._t_ns(record, log_ns, topic)
+                if clocks is not None:
+                    clocks.see(topic, record, t_ns, log_ns)
             except DecodeError as err:
                 reason = str(err)
                 if not self.skip_bad:
