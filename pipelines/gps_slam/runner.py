@@ -45,6 +45,7 @@ from formats import records as r
 from formats.errors import DataError, PipelineError, TopicError, UsageError
 from pipelines import lie
 from pipelines.common.frames import FrameTree, same_frame
+from pipelines.common.odometry import OdometryTwist, from_pose_note
 from pipelines.common.rows import Columns, RowsFactory
 from pipelines.common.startup import StartHold, replaying
 from pipelines.common.wheels import MAX_RATE_RADPS, MAX_SPEED_MPS, WheelEncoders, wheel_twist
@@ -173,6 +174,7 @@ class GpsSlamRun:
         self.fixes = Columns(FIX_COLUMNS, rows)
         self.dropped = Columns(FIX_COLUMNS, rows)
         self._imu_last: tuple[np.ndarray, np.ndarray] | None = None
+        self._odom_twist = OdometryTwist()
         self._wheels = WheelEncoders(cfg.kappa1_counts_per_m, cfg.kappa2_track_m,
                                      "kappa1_counts_per_m", GpsSlamRunConfig.kappa1_counts_per_m,
                                      cfg.wheel_signs, "wheel_signs", GpsSlamRunConfig.wheel_signs)
@@ -358,8 +360,9 @@ class GpsSlamRun:
                if role == self.odometry_source and t_from <= t <= t_to]
         if len(odo) < 2:
             return None
-        if self.odometry_source == "odom":
-            return float(np.mean([rec.angular[2] for _, rec in odo]))
+        if self.odometry_source == "odom":  # the mean twist, or from the poses (all zero)
+            twists = OdometryTwist()
+            return float(np.mean([twists.twist(t, rec).omega[2] for t, rec in odo]))
         wheels = WheelEncoders(self.cfg.kappa1_counts_per_m, self.cfg.kappa2_track_m,
                                signs=self.cfg.wheel_signs)
         c0, c1 = wheels.counts(odo[0][1]), wheels.counts(odo[-1][1])
@@ -678,8 +681,9 @@ class GpsSlamRun:
                 0.5 * (w + w_vs), max(sigma_w, 0.5 * (sigma_w + s_wvs)))
 
     def _twist(self, role: str, t_ns: int, record: Any) -> tuple[float, float] | None:
-        if role == "odom":
-            return float(record.linear[0]), float(record.angular[2])
+        if role == "odom":  # from the poses when the twist is zero (the interval's mean)
+            tw = self._odom_twist.twist(t_ns, record)
+            return float(tw.v[0]), float(tw.omega[2])
         counts = self._wheels.counts(record)
         step = None if counts is None else self._wheels.interval(t_ns, *counts)
         return None if step is None else step[1:]
@@ -748,6 +752,9 @@ class GpsSlamRun:
             self._try_start(final=True)
         if self.ins is None:
             raise PipelineError(self._no_fix_message())
+        if self._odom_twist.from_pose:
+            self.counts["odometry_twist_from_pose"] = self._odom_twist.from_pose
+            self.notes.append(from_pose_note(self._odom_twist.from_pose))
         return GpsSlamResult(self.track, self.fixes, self.dropped, self.origin,
                              self.outages.absolute_ns(), self._t_first or 0, list(self.notes))
 

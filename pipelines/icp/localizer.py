@@ -354,10 +354,16 @@ class IcpLocalizer:
         self._held = held
         return held
 
-    def on_odometry(self, t_ns: int, omega: np.ndarray, mu: np.ndarray) -> None:
-        """A measured body twist at ``t_ns`` (nav_msgs/Odometry): held until the next input."""
-        self._advance(t_ns)
-        self._hold_all(np.asarray(omega, float), np.asarray(mu, float), self.Q_wheels)
+    def on_odometry(self, t_ns: int, omega: np.ndarray, mu: np.ndarray,
+                    interval: bool = False) -> None:
+        """A measured body twist at ``t_ns`` (nav_msgs/Odometry): held until the next input;
+        ``interval``: the mean over the interval just ended (a twist from two poses,
+        ``pipelines.common.odometry``), which drives it as wheel counts do."""
+        held = self._hold_all(np.asarray(omega, float), np.asarray(mu, float), self.Q_wheels) \
+            if interval else None
+        self._advance(t_ns, held)
+        if not interval:
+            self._hold_all(np.asarray(omega, float), np.asarray(mu, float), self.Q_wheels)
         self.counts["odometry_steps"] += 1
 
     def on_wheel_counts(self, t_ns: int, left_counts: float, right_counts: float) -> None:

@@ -48,6 +48,7 @@ from formats.errors import DataError, PipelineError, TopicError, UsageError
 from formats.poses import pose_matrix
 from pipelines import lie
 from pipelines.common.frames import FrameTree, optical_frame_mismatch, same_frame
+from pipelines.common.odometry import OdometryTwist, from_pose_note
 from pipelines.common.rows import RowsFactory
 from pipelines.common.startup import StartHold, replaying
 from pipelines.common.wheels import MAX_RATE_RADPS, MAX_SPEED_MPS, WheelEncoders
@@ -154,6 +155,7 @@ class IcpRun:
                                        cfg.icp.wheel_signs, "icp.wheel_signs",
                                        IcpConfig.wheel_signs)
         self._last_wheels: tuple[int, float, float] | None = None  # the last counts taken
+        self._odom_twist = OdometryTwist()
         self.rows = rows
         self.notes: list[str] = []
         if cfg.camera_intrinsics is not None:
@@ -305,7 +307,8 @@ class IcpRun:
             return self._wheels(t_ns, record)
         loc = self._loc()
         if role == self.odometry_source == "odom":
-            self._apply(t_ns, lambda: loc.on_odometry(t_ns, record.angular, record.linear))
+            tw = self._odom_twist.twist(t_ns, record)  # from the poses when the twist is zero
+            self._apply(t_ns, lambda: loc.on_odometry(t_ns, tw.omega, tw.v, tw.from_pose))
             return True
         if role == "imu":
             omega = self._gyro_in_body(record)
@@ -476,6 +479,9 @@ class IcpRun:
         if self.localizer is None:
             raise PipelineError("icp: the log held no depth scans or odometry to localize with")
         counts = dict(self.localizer.counts)
+        if self._odom_twist.from_pose:
+            counts["odometry_twist_from_pose"] = self._odom_twist.from_pose
+            self.notes.append(from_pose_note(self._odom_twist.from_pose))
         if self._hold.dropped:
             counts["inputs_before_start"] = self._hold.dropped
             self.notes.append(f"{self._hold.dropped} inputs before the first ground-truth pose "

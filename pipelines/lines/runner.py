@@ -49,6 +49,7 @@ from formats import records as r
 from formats.errors import ConfigError, DataError, PipelineError, TopicError
 from pipelines import lie
 from pipelines.common.frames import STATIC_UNTIL_NS, FrameTree
+from pipelines.common.odometry import OdometryTwist, from_pose_note
 from pipelines.common.rows import Columns, RowsFactory
 from pipelines.common.wheels import MAX_RATE_RADPS, MAX_SPEED_MPS, WheelEncoders
 from pipelines.lines.deadreckoning import DeadReckoningCovariance
@@ -286,6 +287,7 @@ class LinesRun:
         self._odom_t_ns: int | None = None
         self._odom_initial: tuple[int, np.ndarray] | None = None
         self.world_frame = "odom"
+        self._odom_twist = OdometryTwist()
         self._wheels = WheelEncoders(cfg.kappa1_counts_per_m, cfg.kappa2_track_m,
                                      "kappa1_counts_per_m", type(cfg).kappa1_counts_per_m,
                                      cfg.wheel_signs, "wheel_signs", type(cfg).wheel_signs)
@@ -345,7 +347,8 @@ class LinesRun:
         return used
 
     def _odom(self, t_ns: int, rec: r.Odometry) -> bool:
-        v, w = float(rec.linear[0]), float(rec.angular[2])
+        tw = self._odom_twist.twist(int(t_ns), rec)  # from the poses when the twist is zero
+        v, w = float(tw.v[0]), float(tw.omega[2])
         if not (abs(v) <= MAX_SPEED_MPS and abs(w) <= MAX_RATE_RADPS):
             raise DataError(f"odometry speed {v:g} m/s / rate {w:g} rad/s is not plausible")
         if self._odom_initial is None:
@@ -359,7 +362,11 @@ class LinesRun:
             else:
                 self._odom_initial = (int(t_ns), np.zeros(3))
             self.world_frame = rec.header.frame_id or "odom"
-        self.twist.add_sample(int(t_ns), v, w, interval_mean=self.cfg.odom_twist == "interval")
+        if tw.from_pose:  # the mean over the interval between the two poses
+            self.twist.add_interval(tw.t_prev_ns, int(t_ns), v, w)
+        else:
+            self.twist.add_sample(int(t_ns), v, w,
+                                  interval_mean=self.cfg.odom_twist == "interval")
         self.counts["odometry_samples"] += 1
         return True
 
@@ -780,6 +787,9 @@ class LinesRun:
         self.finish()
         if not len(self.scans):
             raise PipelineError(f"lines: no scan was processed ({self.counts['scans']} read)")
+        if self._odom_twist.from_pose:
+            self.counts["odometry_twist_from_pose"] = self._odom_twist.from_pose
+            self.notes.append(from_pose_note(self._odom_twist.from_pose))
         counts = dict(sorted(self.counts.items()))
         score = self._scorer.report() if self._scorer is not None and counts.get("scans_scored") \
             else None

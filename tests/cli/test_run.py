@@ -990,3 +990,26 @@ def test_a_colour_image_as_depth_is_a_data_error(short_sim, short_dir: Path, tmp
     res = scanloc("run", log, "--pipeline", "icp", "--out", tmp_path / "o", "--no-plots",
                   "--map", short_dir / "map.ply", "--topic", "depth_image=/camera/color/image_raw")
     one_line_error(res, 3, "/camera/color/image_raw message #0", "holds rgb8 images")
+
+
+def test_odometry_with_an_all_zero_twist_drives_the_icp_run_from_its_poses(
+        short_sim, short_dir: Path, short_mcap: Path, tmp_path: Path) -> None:
+    """``--set odometry=odom`` on a log whose Odometry fills only the pose: the twist from
+    consecutive poses gives the run the one on the published twists, within the few millimetres
+    by which an interval's mean and a held instantaneous twist differ at 50 Hz."""
+    import dataclasses
+
+    zeroed = write_log(tmp_path / "pose_only.mcap", [
+        (topic, t, dataclasses.replace(rec, linear=np.zeros(3), angular=np.zeros(3)))
+        if topic == "/odom" else (topic, t, rec) for topic, t, rec in short_sim[0]])
+    args = ("--filter", "iekf", "--no-plots", "--map", short_dir / "map.ply",
+            "--set", "odometry=odom", "--set", "use_imu_gyro=false")
+    m = run_ok(zeroed, tmp_path / "pose", *args)
+    run_ok(short_mcap, tmp_path / "twist", *args)
+    assert m["counts"]["odometry_twist_from_pose"] > 0
+    assert any("all-zero twist while their pose moved" in n for n in m["notes"])
+    ours = read_tum(tmp_path / "pose" / "trajectory_iekf.tum").xyz
+    ref = read_tum(tmp_path / "twist" / "trajectory_iekf.tum").xyz
+    assert np.abs(ours - ref).max() < 3e-3
+    d_pos, _ = position_yaw_errors(tmp_path / "pose")
+    assert d_pos.max() < 0.02

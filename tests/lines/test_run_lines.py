@@ -17,6 +17,7 @@ from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 
 from formats.logwriter import LogWriter
+from formats.tum import read_tum
 from pipelines.lines.outputs import EVENT_COLUMNS_DOC, TRACK_COLUMNS_DOC
 from pipelines.lines.tracker import OPS, STATES
 from pipelines.simulation import laser_building as lb
@@ -417,3 +418,33 @@ def test_a_fixed_scanner_s_intensities_are_not_read_as_the_paper_s_detector_sign
     planar = pq.read_table(building_run / "tracks.parquet").to_pandas()
     assert len(ours) > 100 and ours.equals(planar)
     assert not any("driver's units" in n for n in manifest(paper_run)["notes"])
+
+
+def test_odometry_that_fills_only_its_pose_gets_its_twist_from_the_poses(
+        tmp_path: Path, paper_run: Path) -> None:
+    """The sample log's Odometry with every twist zeroed (a publisher that fills only the
+    pose): the twist comes from consecutive poses, and the dead-reckoned path and the tracked
+    walls are those of the log with its twists, not a robot standing still."""
+    import dataclasses
+
+    roles = {"scan": "/scan", "odom": "/odom", "ground_truth": "/mocap/pose",
+             "tf_static": "/tf_static", "head_joints": "/sensor_head/joint_states"}
+    msgs = [(topic, t, dataclasses.replace(rec, linear=np.zeros(3), angular=np.zeros(3)))
+            if topic == "/odom" else (topic, t, rec) for topic, t, rec in _sample_messages(roles)]
+    segments = json.loads((REPO / "sample_logs" / "laser-lines.segments.json").read_text())
+    log = write(tmp_path / "zero_twist.mcap", msgs, {".segments.json": segments})
+    res = scanloc("run", log, "--pipeline", "lines", "--no-plots", "--out", tmp_path / "o")
+    assert res.exit_code == 0, res.output
+    m = manifest(tmp_path / "o")
+    n_odom = sum(topic == "/odom" for topic, _, _ in msgs)
+    assert m["counts"]["odometry_twist_from_pose"] >= n_odom - 2
+    assert any("all-zero twist while their pose moved" in n for n in m["notes"])
+    ours = read_tum(tmp_path / "o" / "trajectory_odom.tum")
+    ref = read_tum(paper_run / "trajectory_odom.tum")
+    travelled = np.linalg.norm(np.diff(ref.xyz[:, :2], axis=0), axis=1).sum()
+    assert travelled > 1.0 and np.abs(ours.xyz - ref.xyz).max() < 0.01 * travelled
+    score = json.loads((tmp_path / "o" / "lines_score.json").read_text())
+    ref_score = json.loads((paper_run / "lines_score.json").read_text())
+    ours_s, ref_s = score["summary"], ref_score["summary"]
+    assert ours_s["segments_tracked"] >= ref_s["segments_tracked"] - 1
+    assert ours_s["within_2sigma"] > ref_s["within_2sigma"] - 0.05

@@ -1,0 +1,73 @@
+"""The body twist of ``nav_msgs/Odometry`` messages, shared by the pipelines that read them.
+
+An Odometry message carries a pose (``header.frame_id`` → ``child_frame_id``) and a twist in the
+child (body) frame. Many publishers fill only the pose — visual odometry, scan matchers, some
+robot drivers — and leave the twist all zero: read as it is, the robot stands still however far
+its pose moves, and a run makes a wrong trajectory without a word. :class:`OdometryTwist` takes
+the twist as published unless it is exactly zero in all six components while the pose moved
+since the previous message; then it is the mean body twist over the interval between the two
+poses, ``ξ = log(T_prev⁻¹ T) / Δt`` (rotation, translation; ``pipelines.lie.se3_log``), and it
+says so (``from_pose``): a caller applies it to that interval, not from this message on.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from formats import records as r
+from pipelines import lie
+
+MOVED_M = 1e-6  # a pose change beyond these is motion (below: a robot standing still)
+MOVED_RAD = 1e-6
+
+
+@dataclass(frozen=True)
+class Twist:
+    """A body twist: ``omega`` (3,) rad/s, ``v`` (3,) m/s. ``from_pose``: the mean over
+    ``[t_prev_ns, t_ns]`` from two poses (the message's twist was all zero)."""
+
+    omega: np.ndarray
+    v: np.ndarray
+    from_pose: bool = False
+    t_prev_ns: int = 0
+
+
+class OdometryTwist:
+    """Odometry messages in time order in, their body twists out (see the module docstring);
+    ``from_pose`` counts the twists taken from the poses."""
+
+    def __init__(self) -> None:
+        self._last: tuple[int, np.ndarray] | None = None  # (t_ns, T_parent_child)
+        self.from_pose = 0
+
+    def twist(self, t_ns: int, rec: r.Odometry) -> Twist:
+        omega = np.asarray(rec.angular, dtype=np.float64)
+        v = np.asarray(rec.linear, dtype=np.float64)
+        T = _pose(rec)
+        last, self._last = self._last, (int(t_ns), T) if T is not None else self._last
+        if np.any(omega) or np.any(v) or T is None or last is None or t_ns <= last[0]:
+            return Twist(omega, v)
+        xi = lie.se3_log(lie.pose_inv(last[1]) @ T)
+        if np.linalg.norm(xi[:3]) <= MOVED_RAD and np.linalg.norm(xi[3:]) <= MOVED_M:
+            return Twist(omega, v)  # standing still: the zero twist is right
+        self.from_pose += 1
+        dt = (t_ns - last[0]) * 1e-9
+        return Twist(xi[:3] / dt, xi[3:] / dt, True, last[0])
+
+
+def from_pose_note(n: int) -> str:
+    """The run's note when ``n`` Odometry twists were taken from the poses."""
+    return (f"{n} Odometry messages had an all-zero twist while their pose moved (a publisher "
+            "that fills only the pose): their body twist was taken from consecutive poses "
+            "(counts.odometry_twist_from_pose)")
+
+
+def _pose(rec: r.Odometry) -> np.ndarray | None:
+    """``T_parent_child`` (4, 4) of the message, ``None`` for a pose that is not one."""
+    p = np.asarray(rec.position, dtype=np.float64)
+    q = np.asarray(rec.quat_xyzw, dtype=np.float64)
+    if not (np.all(np.isfinite(p)) and np.all(np.isfinite(q)) and 0.5 < np.linalg.norm(q) < 2):
+        return None
+    return lie.pose(lie.quat_to_matrix(q), p)
