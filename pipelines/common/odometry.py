@@ -7,7 +7,10 @@ its pose moves, and a run makes a wrong trajectory without a word. :class:`Odome
 the twist as published unless it is exactly zero in all six components while the pose moved
 since the previous message; then it is the mean body twist over the interval between the two
 poses, ``ξ = log(T_prev⁻¹ T) / Δt`` (rotation, translation; ``pipelines.lie.se3_log``), and it
-says so (``from_pose``): a caller applies it to that interval, not from this message on.
+says so (``from_pose``): a caller applies it to that interval, not from this message on. A pose
+that jumps (an odometry reset) gives a twist beyond the wheels' plausibility limits: a
+``DataError`` for that message (skipped with ``--skip-bad``), the next interval starting from
+the new pose.
 """
 
 from __future__ import annotations
@@ -17,7 +20,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from formats import records as r
+from formats.errors import DataError
 from pipelines import lie
+from pipelines.common.wheels import MAX_RATE_RADPS, MAX_SPEED_MPS
 
 MOVED_M = 1e-6  # a pose change beyond these is motion (below: a robot standing still)
 MOVED_RAD = 1e-6
@@ -52,9 +57,14 @@ class OdometryTwist:
         xi = lie.se3_log(lie.pose_inv(last[1]) @ T)
         if np.linalg.norm(xi[:3]) <= MOVED_RAD and np.linalg.norm(xi[3:]) <= MOVED_M:
             return Twist(omega, v)  # standing still: the zero twist is right
-        self.from_pose += 1
         dt = (t_ns - last[0]) * 1e-9
-        return Twist(xi[:3] / dt, xi[3:] / dt, True, last[0])
+        omega, v = xi[:3] / dt, xi[3:] / dt
+        if not (np.abs(v).max() <= MAX_SPEED_MPS and np.abs(omega).max() <= MAX_RATE_RADPS):
+            raise DataError(f"odometry pose moved {np.linalg.norm(xi[3:]):.3g} m and "
+                            f"{np.linalg.norm(xi[:3]):.3g} rad in {dt:.3g} s with a zero twist "
+                            "(a reset of the odometry?): not a plausible motion")
+        self.from_pose += 1
+        return Twist(omega, v, True, last[0])
 
 
 def from_pose_note(n: int) -> str:

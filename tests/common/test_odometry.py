@@ -50,3 +50,16 @@ def test_a_published_twist_a_standing_robot_and_a_bad_pose_are_left_as_they_are(
     np.testing.assert_allclose(again.v, Rz.T @ np.array([0.5, 0.0, 0.0]) / 2.0, atol=1e-12)
     np.testing.assert_allclose(again.omega, 0.0, atol=1e-12)
     assert twists.from_pose == 1
+
+
+def test_a_pose_that_jumps_with_a_zero_twist_is_a_data_error_and_the_next_interval_is_fine() -> None:
+    import pytest
+
+    from formats.errors import DataError
+
+    twists = OdometryTwist()
+    twists.twist(0, _odom(0, lie.pose(np.eye(3), np.array([50.0, 0.0, 0.0]))))
+    with pytest.raises(DataError, match="reset of the odometry"):
+        twists.twist(S // 50, _odom(S // 50, lie.pose(np.eye(3), np.zeros(3))))  # back to 0
+    tw = twists.twist(2 * S // 50, _odom(2 * S // 50, lie.pose(np.eye(3), [0.01, 0.0, 0.0])))
+    np.testing.assert_allclose(tw.v, [0.5, 0.0, 0.0], atol=1e-9)  # from the reset pose on
