@@ -145,14 +145,32 @@ def check_scan(scan: r.LaserScan, max_beams: int) -> None:
     k = np.asarray(scan.intensities)
     if k.size and k.shape != (n,):
         raise DataError(f"LaserScan holds {n} ranges but {k.size} intensities")
-    ti = float(scan.time_increment)
-    if not (math.isfinite(ti) and ti >= 0) or n * ti > MAX_SCAN_DURATION_S:
-        raise DataError(f"LaserScan time_increment must be >= 0 and cover at most "
+    ti = float(scan.time_increment)  # negative: the beams listed last-taken first (in_time_order)
+    if not math.isfinite(ti) or n * abs(ti) > MAX_SCAN_DURATION_S:
+        raise DataError(f"LaserScan time_increment must be finite and cover at most "
                         f"{MAX_SCAN_DURATION_S:g} s over the scan, got {ti!r}")
     rmin, rmax = float(scan.range_min), float(scan.range_max)
     if not (math.isfinite(rmin) and rmin >= 0) or not (rmax >= rmin) or math.isnan(rmax):
         raise DataError(f"LaserScan range_min / range_max must be 0 <= min <= max, got "
                         f"{rmin!r}, {rmax!r}")
+
+
+def in_time_order(scan: r.LaserScan, t_ns: int) -> tuple[r.LaserScan, int]:
+    """A scan whose ``time_increment`` is negative — its beams listed from the last one taken,
+    the stamp that of the first listed (some drivers of scanners mounted or turning the other
+    way) — as the same beams in the order they were taken: reversed, ``angle_increment`` and
+    ``time_increment`` negated, stamped at the earliest beam. Any other scan as it is."""
+    ti = float(scan.time_increment)
+    if not ti < 0:
+        return scan, t_ns
+    n = int(np.asarray(scan.ranges).shape[0])
+    t0 = int(t_ns) + int(round((n - 1) * ti * 1e9))
+    first = float(scan.angle_min) + (n - 1) * float(scan.angle_increment)
+    k = np.asarray(scan.intensities)
+    return replace(scan, header=replace(scan.header, stamp_ns=t0), angle_min=first,
+                   angle_max=float(scan.angle_min), angle_increment=-float(scan.angle_increment),
+                   time_increment=-ti, ranges=np.asarray(scan.ranges)[::-1].copy(),
+                   intensities=k[::-1].copy() if k.size else k), t0
 
 
 @dataclass
@@ -331,6 +349,9 @@ class LinesRun:
         used = True
         if role == "scan":
             check_scan(record, self.cfg.max_beams)
+            if record.time_increment < 0:
+                record, t_ns = in_time_order(record, t_ns)
+                self.counts["scans_reversed_in_time"] += 1
             self._pending.append(_Pending(self._n_scans_in, int(t_ns), record))
             self._n_scans_in += 1
             self.counts["scans"] += 1
@@ -837,6 +858,9 @@ class LinesPipeline(RunnerAdapter):
                          "them: the last values were held")
             if ext > 0.2 * max(1, n):
                 degraded.append(f"{ext} of {n} scans without odometry / head angles covering them")
+        if counts.get("scans_reversed_in_time"):
+            notes.append(f"{counts['scans_reversed_in_time']} scans had a negative time_increment "
+                         "(beams listed from the last one taken): read in the order taken")
         inv, tot = counts.get("samples_invalid", 0), counts.get("samples_total", 0)
         if inv:
             notes.append(f"{inv} of {tot} range samples invalid (NaN {counts.get('ranges_nan', 0)}, "

@@ -45,6 +45,17 @@ def manifest(out: Path) -> dict[str, Any]:
     return json.loads((out / "manifest.json").read_text())
 
 
+def _planar_run(tmp_path: Path, name: str, msgs: list[tuple[str, int, Any]],
+                side: dict[str, Any]) -> dict[str, Any]:
+    """``--preset planar`` on these messages written to NAME.mcap, out to ``tmp_path / "o"``
+    (exit 0); its manifest."""
+    log = write(tmp_path / f"{name}.mcap", msgs, side)
+    res = scanloc("run", log, "--pipeline", "lines", "--preset", "planar", "--no-plots",
+                  "--out", tmp_path / "o")
+    assert res.exit_code == 0, res.output
+    return manifest(tmp_path / "o")
+
+
 @pytest.fixture(scope="module")
 def paper_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
     out = tmp_path_factory.mktemp("lines") / "paper"
@@ -176,11 +187,7 @@ def test_nan_ranges_run_and_are_counted(building_msgs, tmp_path: Path) -> None:
             nan += int(np.isnan(rg).sum())
             rec = dataclasses.replace(rec, ranges=rg)
         out_msgs.append((topic, t, rec))
-    log = write(tmp_path / "nan.mcap", out_msgs, side)
-    res = scanloc("run", log, "--pipeline", "lines", "--preset", "planar", "--no-plots",
-                  "--out", tmp_path / "o")
-    assert res.exit_code == 0, res.output
-    m = manifest(tmp_path / "o")
+    m = _planar_run(tmp_path, "nan", out_msgs, side)
     assert m["counts"]["ranges_nan"] == nan and m["lines_score"]["segments_tracked"] >= 5
 
 
@@ -448,3 +455,37 @@ def test_odometry_that_fills_only_its_pose_gets_its_twist_from_the_poses(
     ours_s, ref_s = score["summary"], ref_score["summary"]
     assert ours_s["segments_tracked"] >= ref_s["segments_tracked"] - 1
     assert ours_s["within_2sigma"] > ref_s["within_2sigma"] - 0.05
+
+
+def test_a_negative_time_increment_is_read_in_the_order_the_beams_were_taken(
+        building_msgs, building_run: Path, tmp_path: Path) -> None:
+    """The building log with each scan listed from its last beam (stamped at that beam,
+    ``time_increment`` and ``angle_increment`` negated): read in the order taken, the run is
+    the fixture's, beam for beam."""
+    import pyarrow.parquet as pq
+
+    msgs, side = building_msgs
+    out_msgs = []
+    for topic, t, rec in msgs:
+        if topic == "/scan":
+            n = rec.ranges.shape[0]
+            t_last = rec.header.stamp_ns + int(round((n - 1) * rec.time_increment * 1e9))
+            rec = dataclasses.replace(
+                rec, header=dataclasses.replace(rec.header, stamp_ns=t_last),
+                angle_min=rec.angle_min + (n - 1) * rec.angle_increment,
+                angle_max=rec.angle_min, angle_increment=-rec.angle_increment,
+                time_increment=-rec.time_increment, ranges=rec.ranges[::-1].copy(),
+                intensities=rec.intensities[::-1].copy())
+        out_msgs.append((topic, t, rec))
+    m = _planar_run(tmp_path, "reversed", out_msgs, side)
+    assert m["counts"]["scans_reversed_in_time"] == m["counts"]["scans"] > 0
+    assert any("negative time_increment" in n for n in m["notes"])
+    ours = pq.read_table(tmp_path / "o" / "tracks.parquet").to_pandas()
+    ref = pq.read_table(building_run / "tracks.parquet").to_pandas()
+    assert len(ours) > 100 and len(ours) == len(ref)
+    for c in ("scan_index", "t_ns", "feature_id", "state"):  # the same tracks, event for event
+        assert ours[c].equals(ref[c]), c
+    # the beam angles round-trip through angle_min ± (n − 1) angle_increment (ulps), which the
+    # filter carries through its thousands of updates to a few 1e-8: a micrometre bounds it
+    np.testing.assert_allclose(ours.rho_m, ref.rho_m, rtol=0, atol=1e-6)
+    np.testing.assert_allclose(ours.phi_rad, ref.phi_rad, rtol=0, atol=1e-6)
