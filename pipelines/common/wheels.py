@@ -9,8 +9,8 @@ front and rear wheels). Consecutive samples give the forward speed and yaw rate 
 
 Each side's counts are taken to grow when its wheel rolls forward (a ros_control joint state
 does so on both sides); a driver whose one side counts down going forward (a mirrored motor or
-axis) is read with ``wheel_signs`` (left, right: each 1 or −1). While ``wheel_signs`` is at its
-default, :class:`WheelDirections` watches the first ``DECIDE_TRAVEL_M`` of wheel travel: sides
+axis) is read with ``wheel_signs`` (left, right: each 1 or −1). While ``wheel_signs`` is unset
+(both counting up), :class:`WheelDirections` watches the first ``DECIDE_TRAVEL_M`` of wheel travel: sides
 that turned opposite ways all that time — the robot spinning in place for several turns without
 moving — stop the run naming the key, where it would otherwise have made a wrong trajectory
 without a word.
@@ -109,7 +109,7 @@ class WholeCounts:
 
 
 class WheelDirections:
-    """Guards the sides' count directions while ``wheel_signs`` (``key``) is at its default.
+    """Guards the sides' count directions while ``wheel_signs`` (``key``) is unset.
 
     Over the first :data:`DECIDE_TRAVEL_M` of wheel travel it sums the forward part
     ``|Δl + Δr| / 2`` and the turning part ``|Δl − Δr| / 2`` of each interval (metres). With one
@@ -148,7 +148,7 @@ class WheelDirections:
                 f"first {self._forward + self._turning:.1f} m of wheel travel (the robot would "
                 f"have spun {turns:.1f} turns in place and moved {self._forward:.2f} m): one "
                 f"side counts backwards? Set {self.key}={fix} (left, right; {self.key}=[1, 1] "
-                "set explicitly keeps the counts as they are)")
+                "keeps the counts as they are, for a robot that did spin)")
 
 
 class WheelEncoders:
@@ -157,21 +157,21 @@ class WheelEncoders:
     ``kappa1_key``, ``kappa1_default``: κ1's configuration key and default; while κ1 is at its
     default the positions are checked to be counts (:class:`WholeCounts`); once set, they are
     taken in its units. ``signs`` (left, right): each side's counts are multiplied by its sign
-    (−1: counts down going forward); while ``signs`` is at ``signs_default`` under a
-    ``signs_key``, the directions are checked (:class:`WheelDirections`).
+    (−1: counts down going forward); ``None`` (a ``signs_key`` left unset) reads both as
+    counting up and checks that they do (:class:`WheelDirections`).
     """
 
     def __init__(self, kappa1_counts_per_m: float, kappa2_track_m: float, kappa1_key: str = "",
-                 kappa1_default: float | None = None, signs: Sequence[float] = (1, 1),
-                 signs_key: str = "", signs_default: Sequence[float] = (1, 1)) -> None:
+                 kappa1_default: float | None = None, signs: Sequence[float] | None = None,
+                 signs_key: str = "") -> None:
         self.kappa1, self.kappa2 = kappa1_counts_per_m, kappa2_track_m
         self._joints: tuple[tuple[int, ...], tuple[int, ...]] | None = None
         self._last: tuple[int, float, float] | None = None  # (t_ns, left, right) taken
         self._units = WholeCounts(kappa1_key) \
             if kappa1_key and kappa1_counts_per_m == kappa1_default else None
-        self._signs = (float(signs[0]), float(signs[1]))
+        self._signs = (1.0, 1.0) if signs is None else (float(signs[0]), float(signs[1]))
         self._directions = WheelDirections(signs_key, kappa2_track_m) \
-            if signs_key and tuple(signs) == tuple(signs_default) else None
+            if signs_key and signs is None else None
 
     def counts(self, js: r.JointState) -> tuple[float, float] | None:
         """The (left, right) counts of a sample, ``None`` if it has too few positions.

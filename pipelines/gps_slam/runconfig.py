@@ -54,8 +54,9 @@ class GpsSlamRunConfig:
             the default, positions that are not whole counts stop the run naming this key).
         kappa2_track_m: distance between the wheels (κ2), m.
         wheel_signs: (left, right) direction of each side's counts: 1 counts up rolling forward,
-            −1 down (a mirrored motor or joint axis). At the default a robot that seems to spin
-            in place through its first 2 m of wheel travel stops the run naming this key.
+            −1 down (a mirrored motor or joint axis). ``None`` (the default): both count up, and
+            a robot that seems to spin in place through its first 2 m of wheel travel stops the
+            run naming this key (``[1, 1]`` set explicitly is not checked).
         body_frame: the robot body frame of the TF lookups (IMU, antenna).
         imu_extrinsic: where the IMU's pose in the body frame comes from: ``auto`` (the log's TF
             ``body_frame`` -> the IMU's frame when it has one, else ``imu_xyz_rpy`` when set, else
@@ -80,7 +81,7 @@ class GpsSlamRunConfig:
     use_imu: bool = True
     kappa1_counts_per_m: float = 3260.0
     kappa2_track_m: float = 0.60
-    wheel_signs: tuple[int, int] = (1, 1)
+    wheel_signs: tuple[int, int] | None = None
     body_frame: str = "base_link"
     imu_extrinsic: str = "auto"
     imu_xyz_rpy: tuple[float, float, float, float, float, float] | None = None
@@ -99,7 +100,7 @@ class GpsSlamRunConfig:
             "use_imu": Rule("bool"),
             "kappa1_counts_per_m": number(gt=0),
             "kappa2_track_m": number(gt=0),
-            "wheel_signs": signs(2),
+            "wheel_signs": optional(signs(2)),
             "body_frame": Rule("text"),
             "imu_extrinsic": choice("auto", "tf", "config"),
             "imu_xyz_rpy": optional(vector(6)),

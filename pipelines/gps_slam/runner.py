@@ -177,7 +177,7 @@ class GpsSlamRun:
         self._odom_twist = OdometryTwist()
         self._wheels = WheelEncoders(cfg.kappa1_counts_per_m, cfg.kappa2_track_m,
                                      "kappa1_counts_per_m", GpsSlamRunConfig.kappa1_counts_per_m,
-                                     cfg.wheel_signs, "wheel_signs", GpsSlamRunConfig.wheel_signs)
+                                     cfg.wheel_signs, "wheel_signs")
         self._twist_last = (0.0, 0.0)  # the odometry held between samples (no IMU)
         self._R_body_imu: np.ndarray | None = None
         self._l_imu = np.zeros(3)  # IMU position in the body frame

@@ -76,7 +76,7 @@ ICP_RULES: dict[str, Rule] = {
     "cv_sigma_mu_mps": number(ge=0),
     "kappa1_counts_per_m": number(gt=0),
     "kappa2_track_m": number(gt=0),
-    "wheel_signs": signs(2),
+    "wheel_signs": optional(signs(2)),
     "transition": choice("expm", "first_order"),
 }
 
@@ -159,8 +159,9 @@ class IcpConfig:
             default, positions that are not whole counts stop the run naming this key).
         kappa2_track_m: distance between the wheel-ground contact points (paper: 0.44 m).
         wheel_signs: (left, right) direction of each side's counts: 1 counts up rolling forward,
-            −1 down (a mirrored motor or joint axis). At the default a robot that seems to spin
-            in place through its first 2 m of wheel travel stops the run naming this key.
+            −1 down (a mirrored motor or joint axis). ``None`` (the default): both count up, and
+            a robot that seems to spin in place through its first 2 m of wheel travel stops the
+            run naming this key (``[1, 1]`` set explicitly is not checked).
         transition: ``"expm"`` (Φ = expm(A dt)) or ``"first_order"`` (Φ = I + A dt).
     """
 
@@ -201,7 +202,7 @@ class IcpConfig:
     cv_sigma_mu_mps: float = 0.5
     kappa1_counts_per_m: float = 7880.0
     kappa2_track_m: float = 0.44
-    wheel_signs: tuple[int, int] = (1, 1)
+    wheel_signs: tuple[int, int] | None = None
     transition: str = "expm"
 
     def __post_init__(self) -> None:

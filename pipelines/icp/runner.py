@@ -152,8 +152,7 @@ class IcpRun:
         # the wheel joints' positions (with κ1 at its default, checked to be counts, not radians)
         self._encoders = WheelEncoders(cfg.icp.kappa1_counts_per_m, cfg.icp.kappa2_track_m,
                                        "icp.kappa1_counts_per_m", IcpConfig.kappa1_counts_per_m,
-                                       cfg.icp.wheel_signs, "icp.wheel_signs",
-                                       IcpConfig.wheel_signs)
+                                       cfg.icp.wheel_signs, "icp.wheel_signs")
         self._last_wheels: tuple[int, float, float] | None = None  # the last counts taken
         self._odom_twist = OdometryTwist()
         self.rows = rows

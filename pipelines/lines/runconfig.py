@@ -62,8 +62,9 @@ class LinesRunConfig:
             run naming this key).
         kappa2_track_m: distance between the wheels (κ2), m.
         wheel_signs: (left, right) direction of each side's counts: 1 counts up rolling forward,
-            −1 down (a mirrored motor or joint axis). At the default a robot that seems to spin
-            in place through its first 2 m of wheel travel stops the run naming this key.
+            −1 down (a mirrored motor or joint axis). ``None`` (the default): both count up, and
+            a robot that seems to spin in place through its first 2 m of wheel travel stops the
+            run naming this key (``[1, 1]`` set explicitly is not checked).
         head: the head angle θ_h per sample: ``auto`` (``joint`` when the log has a head
             ``JointState`` (role ``head_joints``), else ``tf`` when the chain ``body_frame`` ->
             the scan's frame holds a dynamic transform, else ``fixed``), ``joint`` (the joint
@@ -108,7 +109,7 @@ class LinesRunConfig:
     odom_drift_sigma_radpm: float = 0.002
     kappa1_counts_per_m: float = 3260.0
     kappa2_track_m: float = 0.60
-    wheel_signs: tuple[int, int] = (1, 1)
+    wheel_signs: tuple[int, int] | None = None
     head: str = "auto"
     head_joint: str = ""
     head_mount_frame: str = "sensor_mount"
@@ -138,7 +139,7 @@ class LinesRunConfig:
             "odom_drift_sigma_radpm": number(ge=0, le=10),
             "kappa1_counts_per_m": number(gt=0),
             "kappa2_track_m": number(gt=0),
-            "wheel_signs": signs(2),
+            "wheel_signs": optional(signs(2)),
             "head": choice(*HEAD_MODES),
             "head_joint": Rule("any"),
             "head_mount_frame": Rule("text"),

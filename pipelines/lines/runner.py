@@ -308,7 +308,7 @@ class LinesRun:
         self._odom_twist = OdometryTwist()
         self._wheels = WheelEncoders(cfg.kappa1_counts_per_m, cfg.kappa2_track_m,
                                      "kappa1_counts_per_m", type(cfg).kappa1_counts_per_m,
-                                     cfg.wheel_signs, "wheel_signs", type(cfg).wheel_signs)
+                                     cfg.wheel_signs, "wheel_signs")
         self._head_idx: int | None = None
         self._geom: dict[str, Any] | None = None
         self.laser_frame = ""

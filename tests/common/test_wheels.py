@@ -97,8 +97,7 @@ def test_wheel_signs_turn_a_side_around_and_set_ones_are_not_checked() -> None:
     enc = WheelEncoders(KAPPA1, 0.44, signs=(1, -1), signs_key="wheel_signs")
     got = _drive(enc, _path(10.0, -10.0, 400))
     assert got[-1] == (4000.0, 4000.0) and enc._directions is None
-    kept = WheelEncoders(KAPPA1, 0.44, signs=(1, 1), signs_key="wheel_signs",
-                         signs_default=(1, -1))  # [1, 1] set explicitly: taken as it is
+    kept = WheelEncoders(KAPPA1, 0.44, signs=(1, 1), signs_key="wheel_signs")  # set: as it is
     assert _drive(kept, _path(10.0, -10.0, 400))[-1] == (4000.0, -4000.0)
 
 
