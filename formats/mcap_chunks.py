@@ -28,7 +28,13 @@ from typing import Any
 
 from mcap.data_stream import ReadDataStream
 from mcap.records import Chunk, ChunkIndex, Message
-from mcap.stream_reader import breakup_chunk
+
+# the library's own chunk parser (what its readers use); a release without it turns this module
+# off — every read then goes through the library's merge — instead of breaking reading
+try:
+    from mcap.stream_reader import breakup_chunk
+except ImportError:  # pragma: no cover - depends on the installed mcap
+    breakup_chunk = None
 
 _LOG_TIME = operator.attrgetter("log_time")
 
@@ -74,7 +80,7 @@ def messages_in_log_time(path: Path, summary: Any, topics: Iterable[str] | None,
     """``(schema, channel, message)`` of ``topics`` in log-time order, as
     ``iter_messages(topics, log_time_order=True)`` yields them, or ``None`` when the chunks
     overlap in time (:func:`chunks_in_time_order`)."""
-    chunks = chunks_in_time_order(summary, topics)
+    chunks = chunks_in_time_order(summary, topics) if breakup_chunk is not None else None
     if chunks is None:
         return None
     return _iterate(path, summary, chunks, None if topics is None else set(topics),

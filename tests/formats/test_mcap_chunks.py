@@ -119,3 +119,29 @@ def test_stopping_early_ends_the_helper_thread(tmp_path: Path) -> None:
     assert len(helpers) == 1
     it.close()
     assert not helpers[0].is_alive()
+
+
+def test_without_the_library_s_chunk_parser_the_library_s_merge_is_used(tmp_path: Path,
+                                                                        monkeypatch) -> None:
+    import numpy as np
+
+    from formats import records as r
+    from formats.logreader import open_log
+    from formats.logwriter import LogWriter
+
+    chunked = _with_disorder_inside_chunks(tmp_path, CompressionType.ZSTD)
+    assert _ours(chunked) is not None
+    path = tmp_path / "poses.mcap"
+    with LogWriter(path, "mcap") as w:
+        for k in range(50):
+            w.write("/pose", r.Pose(r.Header(1000 + k, "world"), np.full(3, float(k)),
+                                    np.array([0.0, 0.0, 0.0, 1.0])), 1000 + k)
+
+    def read() -> list[tuple[int, float]]:
+        with open_log(path) as log:
+            return [(m.t_ns, float(m.record.position[0])) for m in log.messages({"p": "/pose"})]
+
+    fast = read()
+    monkeypatch.setattr(mcap_chunks, "breakup_chunk", None)
+    assert _ours(chunked) is None
+    assert read() == fast and len(fast) == 50  # through the library's iter_messages
