@@ -216,10 +216,10 @@ def run_pipeline(spec: registry.PipelineSpec, log_path: Path, cfg: Any, options:
                         except DataError as err:  # bad values (or a message the pipeline cannot take)
                             held = _held_elsewhere(err, m)
                             if not log_kwargs["skip_bad"]:
-                                if held:  # an earlier message, held until the run could start
+                                if held:  # an earlier message the runner held (start, or a scan awaiting odometry)
                                     raise LogFormatError(
                                         log_path, f"the message stamped {held[1]} ns (held "
-                                        f"until the run could start): {err}",
+                                        f"by the pipeline, processed later): {err}",
                                         topic=read.get(held[0], held[0])) from err
                                 raise LogFormatError(log_path, str(err), topic=m.topic,
                                                      index=m.index) from err

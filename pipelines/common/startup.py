@@ -23,9 +23,10 @@ Held = tuple[str, int, Any]  # role, t_ns, record
 
 @contextlib.contextmanager
 def replaying(role: str, t_ns: int) -> Iterator[None]:
-    """Around the dispatch of a held input: a ``DataError`` it raises (of whatever class) gets
-    ``held = (role, t_ns)``, so that the error can name that input rather than the message
-    whose arrival released the hold, which is the one being fed."""
+    """Around the dispatch of a held input (held for the start, or a scan waiting for its
+    odometry): a ``DataError`` it raises (of whatever class) gets ``held = (role, t_ns)``, so
+    that the error can name that input rather than the message whose arrival released it,
+    which is the one being fed."""
     try:
         yield
     except DataError as err:

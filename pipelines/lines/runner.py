@@ -51,6 +51,7 @@ from pipelines import lie
 from pipelines.common.frames import STATIC_UNTIL_NS, FrameTree
 from pipelines.common.odometry import OdometryTwist, from_pose_note
 from pipelines.common.rows import Columns, RowsFactory
+from pipelines.common.startup import replaying
 from pipelines.common.wheels import MAX_RATE_RADPS, MAX_SPEED_MPS, WheelEncoders
 from pipelines.lines.deadreckoning import DeadReckoningCovariance
 from pipelines.lines.motion import (
@@ -469,7 +470,8 @@ class LinesRun:
             if not (final or self._ready(p) or self._latest_ns - p.end_ns > wait_ns):
                 break
             self._pending.popleft()
-            self._step(p)
+            with replaying("scan", p.t_ns):  # an error names this scan, not the message being fed
+                self._step(p)
         self._flush(final)
 
     def _geometry(self, frame: str, t_ns: int) -> dict[str, Any]:

@@ -489,3 +489,26 @@ def test_a_negative_time_increment_is_read_in_the_order_the_beams_were_taken(
     # filter carries through its thousands of updates to a few 1e-8: a micrometre bounds it
     np.testing.assert_allclose(ours.rho_m, ref.rho_m, rtol=0, atol=1e-6)
     np.testing.assert_allclose(ours.phi_rad, ref.phi_rad, rtol=0, atol=1e-6)
+
+
+def test_an_error_in_a_scan_processed_later_names_that_scan(building_log: Path, tmp_path: Path,
+                                                             monkeypatch) -> None:
+    """A scan waits for its odometry and is processed when a later message arrives: an error
+    found then names the scan's topic and stamp, not the message being fed."""
+    from formats.errors import DataError
+    from pipelines.lines import runner as lr
+
+    step = lr.LinesRun._step
+
+    def failing(self, p):  # the 4th scan holds a value the pipeline cannot take
+        if p.index == 3:
+            raise DataError("a value no scanner gives")
+        return step(self, p)
+
+    monkeypatch.setattr(lr.LinesRun, "_step", failing)
+    res = scanloc("run", building_log, "--pipeline", "lines", "--preset", "planar",
+                  "--no-plots", "--out", tmp_path / "o")
+    assert res.exit_code == 3, res.output
+    line = [ln for ln in res.output.splitlines() if ln.startswith("scanloc: error: ")][0]
+    assert "topic /scan: the message stamped" in line and "a value no scanner gives" in line
+    assert "/odom" not in line
