@@ -15,6 +15,7 @@ the new pose.
 
 from __future__ import annotations
 
+from collections.abc import MutableMapping
 from dataclasses import dataclass
 
 import numpy as np
@@ -66,12 +67,15 @@ class OdometryTwist:
         self.from_pose += 1
         return Twist(omega, v, True, last[0])
 
-
-def from_pose_note(n: int) -> str:
-    """The run's note when ``n`` Odometry twists were taken from the poses."""
-    return (f"{n} Odometry messages had an all-zero twist while their pose moved (a publisher "
-            "that fills only the pose): their body twist was taken from consecutive poses "
-            "(counts.odometry_twist_from_pose)")
+    def report(self, counts: MutableMapping[str, int], notes: list[str]) -> None:
+        """Put ``odometry_twist_from_pose`` in a run's ``counts`` and a note in its ``notes``
+        when any twist was taken from the poses."""
+        n = self.from_pose
+        if n:
+            counts["odometry_twist_from_pose"] = n
+            notes.append(f"{n} Odometry messages had an all-zero twist while their pose moved (a "
+                         "publisher that fills only the pose): their body twist was taken from "
+                         "consecutive poses (counts.odometry_twist_from_pose)")
 
 
 def _pose(rec: r.Odometry) -> np.ndarray | None:

@@ -45,7 +45,7 @@ from formats import records as r
 from formats.errors import DataError, PipelineError, TopicError, UsageError
 from pipelines import lie
 from pipelines.common.frames import FrameTree, same_frame
-from pipelines.common.odometry import OdometryTwist, from_pose_note
+from pipelines.common.odometry import OdometryTwist
 from pipelines.common.rows import Columns, RowsFactory
 from pipelines.common.startup import StartHold, replaying
 from pipelines.common.wheels import MAX_RATE_RADPS, MAX_SPEED_MPS, WheelEncoders, wheel_twist
@@ -752,9 +752,7 @@ class GpsSlamRun:
             self._try_start(final=True)
         if self.ins is None:
             raise PipelineError(self._no_fix_message())
-        if self._odom_twist.from_pose:
-            self.counts["odometry_twist_from_pose"] = self._odom_twist.from_pose
-            self.notes.append(from_pose_note(self._odom_twist.from_pose))
+        self._odom_twist.report(self.counts, self.notes)
         return GpsSlamResult(self.track, self.fixes, self.dropped, self.origin,
                              self.outages.absolute_ns(), self._t_first or 0, list(self.notes))
 

@@ -48,7 +48,7 @@ from formats.errors import DataError, PipelineError, TopicError, UsageError
 from formats.poses import pose_matrix
 from pipelines import lie
 from pipelines.common.frames import FrameTree, optical_frame_mismatch, same_frame
-from pipelines.common.odometry import OdometryTwist, from_pose_note
+from pipelines.common.odometry import OdometryTwist
 from pipelines.common.rows import RowsFactory
 from pipelines.common.startup import StartHold, replaying
 from pipelines.common.wheels import MAX_RATE_RADPS, MAX_SPEED_MPS, WheelEncoders
@@ -478,9 +478,7 @@ class IcpRun:
         if self.localizer is None:
             raise PipelineError("icp: the log held no depth scans or odometry to localize with")
         counts = dict(self.localizer.counts)
-        if self._odom_twist.from_pose:
-            counts["odometry_twist_from_pose"] = self._odom_twist.from_pose
-            self.notes.append(from_pose_note(self._odom_twist.from_pose))
+        self._odom_twist.report(counts, self.notes)
         if self._hold.dropped:
             counts["inputs_before_start"] = self._hold.dropped
             self.notes.append(f"{self._hold.dropped} inputs before the first ground-truth pose "

@@ -49,7 +49,7 @@ from formats import records as r
 from formats.errors import ConfigError, DataError, PipelineError, TopicError
 from pipelines import lie
 from pipelines.common.frames import STATIC_UNTIL_NS, FrameTree
-from pipelines.common.odometry import OdometryTwist, from_pose_note
+from pipelines.common.odometry import OdometryTwist
 from pipelines.common.rows import Columns, RowsFactory
 from pipelines.common.startup import replaying
 from pipelines.common.wheels import MAX_RATE_RADPS, MAX_SPEED_MPS, WheelEncoders
@@ -810,9 +810,7 @@ class LinesRun:
         self.finish()
         if not len(self.scans):
             raise PipelineError(f"lines: no scan was processed ({self.counts['scans']} read)")
-        if self._odom_twist.from_pose:
-            self.counts["odometry_twist_from_pose"] = self._odom_twist.from_pose
-            self.notes.append(from_pose_note(self._odom_twist.from_pose))
+        self._odom_twist.report(self.counts, self.notes)
         counts = dict(sorted(self.counts.items()))
         score = self._scorer.report() if self._scorer is not None and counts.get("scans_scored") \
             else None
