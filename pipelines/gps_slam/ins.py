@@ -320,6 +320,14 @@ def update_reference(x: InsState, P: np.ndarray, y: np.ndarray, H: np.ndarray, R
     return x, _sym(Gr @ P @ Gr.T), True, nis
 
 
+def _axes(update: str, axes: tuple[int, ...]) -> list[int]:
+    """The rows an update measures, as a list; ``PipelineError`` unless distinct and in 0–2."""
+    ix = list(axes)
+    if not ix or len(set(ix)) != len(ix) or not set(ix) <= {0, 1, 2}:
+        raise PipelineError(f"ins {update}: axes must be distinct 0-2, got {axes}")
+    return ix
+
+
 def gps_white_covariance(R_reported: np.ndarray, bias_sigma_m: tuple[float, ...] | np.ndarray,
                          keep_fraction: float = 0.1) -> np.ndarray:
     """White part of a fix's total covariance, ``R − diag(σ_b²)``: each variance keeps at least
@@ -542,11 +550,9 @@ class ErrorStateIns:
             Rm = gps_white_covariance(Rm, self.cfg.gps_bias_sigma_m)
         lever = _arr("lever arm", np.zeros(3) if lever_arm_body is None else lever_arm_body, (3,))
         h, H = gps_model(self._x, lever, self.N)
-        ix = list(axes)
-        if not ix or len(set(ix)) != len(ix) or not set(ix) <= {0, 1, 2}:
-            raise PipelineError(f"ins update_gps: axes must be distinct 0-2, got {axes}")
-        gate = {3: self.gps_gate_nis, 2: self._gps_gate_2d}.get(len(ix)) \
-            or self.cfg.gps_gate_nis_dof(len(ix))
+        ix = _axes("update_gps", axes)
+        gate = self.gps_gate_nis if len(ix) == 3 else \
+            self._gps_gate_2d if len(ix) == 2 else self.cfg.gps_gate_nis_dof(len(ix))
         # y = z − h(x̂), on the measured rows
         return self._update((z - h)[ix], H[ix], Rm[np.ix_(ix, ix)], gate)
 
@@ -562,9 +568,7 @@ class ErrorStateIns:
         ``omega_body``: bias-corrected rate, or raw with ``omega_is_raw``
         (:func:`body_velocity_model`).
         """
-        ix = list(axes)
-        if not ix or len(set(ix)) != len(ix) or not set(ix) <= {0, 1, 2}:
-            raise PipelineError(f"ins update_body_velocity: axes must be distinct 0-2, got {axes}")
+        ix = _axes("update_body_velocity", axes)
         k = len(ix)
         z, Rm = np.asarray(v_meas_body, dtype=np.float64), np.asarray(R_meas, dtype=np.float64)
         z = z[ix] if k < 3 and z.shape == (3,) else z
