@@ -359,11 +359,12 @@ class IcpLocalizer:
         """A measured body twist at ``t_ns`` (nav_msgs/Odometry): held until the next input;
         ``interval``: the mean over the interval just ended (a twist from two poses,
         ``pipelines.common.odometry``), which drives it as wheel counts do."""
-        held = self._hold_all(np.asarray(omega, float), np.asarray(mu, float), self.Q_wheels) \
-            if interval else None
-        self._advance(t_ns, held)
-        if not interval:
-            self._hold_all(np.asarray(omega, float), np.asarray(mu, float), self.Q_wheels)
+        omega, mu = np.asarray(omega, float), np.asarray(mu, float)
+        if interval:  # the interval just ended, then held on
+            self._advance(t_ns, self._hold_all(omega, mu, self.Q_wheels))
+        else:  # the previous twist up to now, then this one
+            self._advance(t_ns)
+            self._hold_all(omega, mu, self.Q_wheels)
         self.counts["odometry_steps"] += 1
 
     def on_wheel_counts(self, t_ns: int, left_counts: float, right_counts: float) -> None:
