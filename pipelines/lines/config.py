@@ -53,6 +53,7 @@ LINES_RULES: dict[str, Rule] = {
     "split_misses": integer(ge=1),
     "split_window_steps": integer(ge=0),
     "merge_sigma": number(gt=0),
+    "merge_interleave_switches": optional(integer(ge=1, note="none disables the test")),
     "merge_max_gap_m": optional(number(ge=0, note="none disables the scan-level merge")),
     "endpoint_min_angle_rad": number(ge=0, lt=1.5),
     "delete_sigma_rho_m": number(gt=0),
@@ -174,6 +175,17 @@ class LinesConfig:
             within their variances, Δᵀ (P₁ + P₂)⁻¹ Δ ≤ m², Δ = (Δρ, Δφ) (§4: "overlap in both
             ρ and φ space"; m not given). Tested jointly rather than per component because
             (ρ, φ) of a segment far from its foot point are strongly correlated. 3.0.
+        merge_interleave_switches: not in the paper. A beam sees one surface, so two features
+            whose matched samples alternate along a scan (the smaller innovation winning each)
+            describe one surface: each fits half of its samples' noise, the two lines settle
+            about the sample noise apart with covariances far smaller (``laser-building``: a
+            corridor wall held as two features 15 mm apart, σ_ρ 0.3 mm each, for 9 s), and
+            the ρ-φ test of the other merges never passes. At the end of a scan two live
+            features between which the winner switched at least this many times, with φ
+            within ``merge_sigma`` σ (the two faces of a corner may alternate near it), merge
+            as the moment-matched mixture of the two. 4: on the tour's first 55 s, pairs on one
+            true face switched 38 times a scan (median), pairs on different faces at most 3
+            times except at corners (excluded by φ). ``None``: off.
         merge_max_gap_m: not in the paper. Features of one wall on either side of an
             occluding object are never seen by one sample together, so the per-sample merge
             never fires for them (``laser-lines``: ``wall_left`` tracked as ~2 features for the
@@ -227,6 +239,7 @@ class LinesConfig:
     split_misses: int = 3
     split_window_steps: int = 5
     merge_sigma: float = 3.0
+    merge_interleave_switches: int | None = 4
     merge_max_gap_m: float | None = 0.8
     endpoint_min_angle_rad: float = 0.1
     delete_sigma_rho_m: float = 0.3

@@ -483,6 +483,8 @@ class LineTracker:
         self.age[born] = 0
         self.age[self.alive > 0] += 1
 
+        if cfg.merge_interleave_switches is not None:
+            events.extend(self._merge_interleaved(rec_fid, scan_index, t_last))
         if cfg.merge_max_gap_m is not None:
             events.extend(self._merge_collinear(scan_index, t_last))
 
@@ -669,20 +671,76 @@ class LineTracker:
                 i, j = live[a], live[b]
                 if not self._mergeable(i, j, ends[a], ends[b]):
                     continue
-                keep, gone = (i, j) if self.nupd[i] >= self.nupd[j] else (j, i)
-                if not self._fuse_ci(keep, gone):
+                ev = self._absorb(i, j, scan_index, stamp,
+                                  f"collinear within {cfg.merge_sigma:g} σ, gap ≤ "
+                                  f"{cfg.merge_max_gap_m:g} m")
+                if ev is None:
                     continue
-                # the fused information is not the sum of the two (they may share it)
-                self.nupd[keep] = max(self.nupd[keep], self.nupd[gone])
-                self.alive[gone] = 2
-                out.append(TrackEvent(
-                    "merge", scan_index, -1, stamp,
-                    (int(self.fid[keep]), int(self.fid[gone])),
-                    f"collinear within {cfg.merge_sigma:g} σ, gap ≤ "
-                    f"{cfg.merge_max_gap_m:g} m (end of scan, covariance intersection)"))
+                out.append(ev)
                 merged = True
                 break
         return out
+
+    def _merge_interleaved(self, rec_fid: np.ndarray, scan_index: int,
+                           stamp: float) -> list[TrackEvent]:
+        """Scan-level merge of two features that took turns at one surface's samples
+        (``merge_interleave_switches``).
+
+        A beam sees one surface. Two features at different depths (a wall and an object in
+        front of it) take contiguous runs of a scan's samples; two features on one surface
+        take them in turns, each sample going to the one with the smaller innovation. Each
+        then fits its half of the noise, the two lines drift apart by about the sample noise
+        (a wall at 1.2 m held as two features 15 mm apart with σ_ρ 0.3 mm each, for hundreds
+        of scans), and the ρ-φ test of the other merges never passes again. So: when the
+        winner of this scan's matched samples switched between features i and j at least
+        ``merge_interleave_switches`` times and their φ agree within ``merge_sigma`` σ (which
+        keeps the two faces of a corner apart: their samples can alternate near the corner),
+        they are fused as the moment-matched mixture of the two (:meth:`_fuse_moments`; the
+        covariance intersection of :meth:`_merge_collinear` would keep their sub-millimetre
+        covariance for a line that is off by half their separation).
+        """
+        cfg = self.config
+        seq = rec_fid[rec_fid >= 0]
+        sw = np.flatnonzero(seq[1:] != seq[:-1])
+        if sw.size < cfg.merge_interleave_switches:
+            return []
+        pair = np.stack([np.minimum(seq[sw], seq[sw + 1]), np.maximum(seq[sw], seq[sw + 1])], 1)
+        pairs, n_sw = np.unique(pair, axis=0, return_counts=True)
+        live = np.flatnonzero(self.alive == 1)
+        row_of = dict(zip(self.fid[live].tolist(), live.tolist()))
+        out: list[TrackEvent] = []
+        for (fa, fb), c in zip(pairs.tolist(), n_sw.tolist()):
+            i, j = row_of.get(fa), row_of.get(fb)
+            if (c < cfg.merge_interleave_switches or i is None or j is None
+                    or self.alive[i] != 1 or self.alive[j] != 1):
+                continue
+            dphi = K.wrap(self.X[j, 1] - self.X[i, 1])
+            if dphi * dphi > cfg.merge_sigma ** 2 * (self.P[i, 1, 1] + self.P[j, 1, 1]):
+                continue
+            ev = self._absorb(i, j, scan_index, stamp,
+                              f"took turns at one surface's samples ({c} switches this scan), "
+                              f"φ within {cfg.merge_sigma:g} σ", moments=True)
+            if ev is not None:
+                out.append(ev)
+        return out
+
+    def _absorb(self, i: int, j: int, scan_index: int, stamp: float, why: str,
+                moments: bool = False) -> TrackEvent | None:
+        """A scan-level merge of live rows i and j: the one with more updates keeps its id and
+        takes the covariance intersection of both (:meth:`_fuse_ci`; with ``moments``, their
+        moment-matched mixture, :meth:`_fuse_moments`), the other is removed. None (nothing
+        changed) when the fusion is not defined."""
+        keep, gone = (i, j) if self.nupd[i] >= self.nupd[j] else (j, i)
+        fuse = self._fuse_moments if moments else self._fuse_ci
+        if not fuse(keep, gone):
+            return None
+        # the fused information is not the sum of the two (they may share it)
+        self.nupd[keep] = max(self.nupd[keep], self.nupd[gone])
+        self.alive[gone] = 2
+        return TrackEvent("merge", scan_index, -1, stamp,
+                          (int(self.fid[keep]), int(self.fid[gone])),
+                          f"{why} (end of scan, "
+                          f"{'mixture moments' if moments else 'covariance intersection'})")
 
     def _merge_candidates(self, live: np.ndarray,
                           ends: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -747,7 +805,22 @@ class LineTracker:
             return False
         _, w, info = best
         P = np.linalg.inv(info)
-        x = P @ (w * ia @ xa + (1.0 - w) * ib @ xb)
+        return self._set_fused(a, b, P @ (w * ia @ xa + (1.0 - w) * ib @ xb), P)
+
+    def _fuse_moments(self, a: int, b: int) -> bool:
+        """Features a and b into a as the equal mixture of the two estimates, moment-matched:
+        x = (xa + xb) / 2, P = (Pa + Pb) / 2 + Δ Δᵀ / 4 with Δ = xb − xa, and the outermost two
+        rays. For two estimates of one surface that disagree by more than their covariances
+        allow (each fitted half of its samples), neither is the better one and the spread
+        between them is part of the merged error."""
+        xa = self.X[a].copy()
+        d = np.array([self.X[b, 0] - xa[0], K.wrap(self.X[b, 1] - xa[1])])
+        P = 0.5 * (self.P[a] + self.P[b]) + 0.25 * np.outer(d, d)
+        return self._set_fused(a, b, xa + 0.5 * d, P)
+
+    def _set_fused(self, a: int, b: int, x: np.ndarray, P: np.ndarray) -> bool:
+        """Feature a := the fused line (x, P) of a and b, bounded by the outermost two of their
+        four rays; False (nothing changed) when no ray meets the fused line."""
         rays = [(f, s) for f in (a, b) for s in (0, 1)]
         rho, phi = float(x[0]), float(x[1])
         if rho < 0.0:
