@@ -417,12 +417,23 @@ def main() -> None:
           f"fragments {bs['fragments_mean']:.2f} per tracked segment-scan.\n")
     _, bb = baseline_compare(blog, bout, btruth)
     b2 = bb["baseline_summary"]
+    # the baseline's segments are this scan's; the tracker's confirmed features include those
+    # not seen in the scan (occluded, behind the vehicle), predicted by odometry alone
+    seen = btracks[(btracks.state == "confirmed") & (btracks.samples_matched > 0)
+                   & btracks.rho_error_m.notna()]
+    ekf_seen = {"rho_error_mean_m": float(seen.rho_error_m.abs().mean()),
+                "phi_error_mean_rad": float(seen.phi_error_rad.abs().mean()),
+                "track_scans": int(len(seen))}
     print(f"Baseline (split-and-merge) on the same scans: {100 * b2['fraction_tracked']:.1f} % of "
           f"visible segment-scans, |Δρ| {1e3 * b2['rho_error_mean_m']:.1f} mm (EKF "
-          f"{1e3 * bs['rho_error_mean_m']:.1f}), |Δφ| {math.degrees(b2['phi_error_mean_rad']):.2f}° "
-          f"(EKF {math.degrees(bs['phi_error_mean_rad']):.2f}°), fragments "
+          f"{1e3 * bs['rho_error_mean_m']:.1f} over all confirmed track-scans, "
+          f"{1e3 * ekf_seen['rho_error_mean_m']:.1f} over those matched in the scan), |Δφ| "
+          f"{math.degrees(b2['phi_error_mean_rad']):.2f}° (EKF "
+          f"{math.degrees(bs['phi_error_mean_rad']):.2f}°, "
+          f"{math.degrees(ekf_seen['phi_error_mean_rad']):.2f}°), fragments "
           f"{b2['fragments_mean']:.2f}, {100 * b2['within_2sigma']:.1f} % within 2σ.\n")
     results["laser_building"] = {"world": wres, "summary": bs, "baseline_summary": b2,
+                                 "ekf_matched_in_scan": ekf_seen,
                                  "driven_m": driven, "log_s": dur_b}
     rtf["laser-building"] = {"log_s": dur_b, "run_with_plots_s": bwall,
                              "tracker_s": bman["tracker_time_s"]}

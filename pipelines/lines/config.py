@@ -156,7 +156,8 @@ class LinesConfig:
             fails the gate by less than this many σ (√NIS; a turn, where a jump to another
             surface fails by far more), that sample joins the growth test as evidence (it is not
             applied): the next face's first samples past a convex corner are often too few to
-            show the turn alone. 0: the held samples alone decide.
+            show the turn alone. The end test takes the valid sample after a feature's run
+            (before it, at the start) the same way. 0: the held samples alone decide.
         end_test_samples: not in the paper. After each scan, a feature whose first or last q
             ≤ this many matched samples turn its line (the growth test's statistic about the
             point of the sample before them) gets that sample's ray, and where two features'

@@ -16,8 +16,15 @@ samples, q = 1 … m, the growth test's statistic (:func:`pipelines.lines.kernel
 beam of the sample before them; the largest T over q is compared with the χ²(1) quantile at
 ``1 − (1 − p) / m`` (p = ``end_test_prob``; Bonferroni over the m trials). Above it, the end ray
 moves back to that sample's beam (an ``erode``): the next scan's samples past it are growth,
-held and tested. The start is tested the same way with the first q samples. The samples were
-already applied in this scan; the test keeps them out of the following ones.
+held and tested. The start is tested the same way with the first q samples. As in the growth
+test, the valid sample that ended the run (the one before it, at the start) joins the test as
+its last when it failed the feature's gate by less than ``grow_test_turn_sigma`` (a turn, not
+a jump to another surface): past a convex corner one to three samples of the next face pass
+the gate and the one after fails it by a little, and only with it do they show the turn. It
+is evidence, not a match: it is never applied, and never the sample whose ray is kept. The
+samples were already applied in this scan; the test keeps them out of the following ones
+(taking their information back out of the line, an update with −R, did worse on the
+``laser-building`` tour: a false alarm then costs information the line needed).
 
 The neighbour. Where the next face already has a feature, the test has a better witness: of
 two runs of matched samples that follow each other in the scan (feature A, then feature B), the

@@ -475,7 +475,7 @@ class LineTracker:
         events = [self._event(row, scan_index, stamp_s + float(t_rel[row[1]]))
                   for row in ev[: nev[0]]]
         if n >= 4 and math.isfinite(self._end_chi2):
-            events.extend(self._end_test(scan, rec_fid, rec_sig, scan_index,
+            events.extend(self._end_test(scan, rec_fid, rec_sig, valid, scan_index,
                                          stamp_s + t_rel))
 
         # age: scans lived (1 in the scan of birth)
@@ -536,9 +536,11 @@ class LineTracker:
         return report
 
     def _end_test(self, scan: ScanSamples, rec_fid: np.ndarray, rec_sig: np.ndarray,
-                  scan_index: int, t_s: np.ndarray) -> list[TrackEvent]:
+                  valid: np.ndarray, scan_index: int, t_s: np.ndarray) -> list[TrackEvent]:
         """The end test (:mod:`pipelines.lines.endtest`): a live feature whose first or last
-        matched samples of this scan turn its line gets the ray of the sample before them."""
+        matched samples of this scan turn its line gets the ray of the sample before them. The
+        valid sample after the run (before it, at the start) is the test's last when it failed
+        the feature's gate by less than ``grow_test_turn_sigma`` σ."""
         cfg = self.config
         n = scan.ranges.shape[0]
         pose = endtest.frames_to_last(scan.dt_s, _vec("v_mps", scan.v_mps, n),
@@ -555,26 +557,42 @@ class LineTracker:
         m = cfg.end_test_samples
         beam = np.zeros(2)
         out: list[TrackEvent] = []
+        vk = np.flatnonzero(valid)
+        turn2 = cfg.grow_test_turn_sigma ** 2
+        nis1 = np.zeros(1)
         for j in np.flatnonzero(self.alive == 1):
             idx = np.flatnonzero(rec_fid == self.fid[j])
             if idx.size < 4:
                 continue
             rho, phi = float(self.X[j, 0]), float(self.X[j, 1])
             for side, order in ((1, idx), (0, idx[::-1])):
-                q = endtest.kinked_tail(rho, phi, self.P[j], ox[order], oy[order], al[order],
-                                        r[order], R[order], m, self._end_chi2)
+                # the valid sample after the run (before it, at the start) joins as evidence
+                # when it failed this feature's gate by a little: a turn, not a jump
+                pos = np.searchsorted(vk, order[-1], side="right" if side else "left")
+                nxt = pos if side else pos - 1
+                stop = -1
+                if 0 <= nxt < vk.size:
+                    kk = int(vk[nxt])
+                    K.nis_against(rho, phi, self.P[j], ox[kk:kk + 1], oy[kk:kk + 1],
+                                  al[kk:kk + 1], r[kk:kk + 1], R[kk:kk + 1], nis1)
+                    if cfg.gate_g2 < nis1[0] <= turn2:
+                        stop = kk
+                test = order if stop < 0 else np.append(order, stop)
+                q = endtest.kinked_tail(rho, phi, self.P[j], ox[test], oy[test], al[test],
+                                        r[test], R[test], m, self._end_chi2)
                 if q == 0:
                     continue
-                k = int(order[-q - 1])  # the last sample before the turn keeps the ray
+                k = int(test[-q - 1])  # the last sample before the turn keeps the ray
                 K.beam_line(ox[k], oy[k], al[k], beam)
                 if abs(math.sin(beam[1] - phi)) < min_sin:
                     continue
                 self.RAY[j, side] = beam
                 self.RP[j, side] = 0.0
+                witness = " with the one that ended the run" if stop >= 0 else ""
                 out.append(TrackEvent(
                     "erode", scan_index, k, float(t_s[k]), (int(self.fid[j]),),
-                    f"{'end' if side else 'start'} test: the {q} matched samples "
-                    f"{'after' if side else 'before'} this one turn the line "
+                    f"{'end' if side else 'start'} test: the {q - (stop >= 0)} matched samples "
+                    f"{'after' if side else 'before'} this one turn the line{witness} "
                     f"(scan-level, χ²(1) at {1.0 - (1.0 - cfg.end_test_prob) / m:.6g})"))
         out.extend(self._neighbour_test(rec_fid, ox, oy, al, r, R, scan_index, t_s))
         return out

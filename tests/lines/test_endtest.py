@@ -128,3 +128,42 @@ def test_a_refused_growth_keeps_the_samples_before_its_turn(turn_after: int) -> 
     keep = Kn._grow_keep(X, P, RAY, 0, g.copy(), g.copy(), al, r, np.full(6, 1e-6), 6, 6,
                          np.zeros(2), np.zeros(2))
     assert keep == turn_after
+
+
+@pytest.mark.parametrize("noise_seed", [None, 1])
+def test_the_sample_that_stops_a_run_near_the_line_is_the_end_tests_witness(noise_seed) -> None:
+    """A feature on the face x = 2 whose end ray sits three beams past a convex corner (the
+    next face turns away by 34°): those three samples pass its gate (offsets 0–2.7 cm, σ 1 cm)
+    and the one after fails it by a little. Alone the three do not show the turn; with the
+    sample that stopped the run (``grow_test_turn_sigma``) they do, and the end ray moves
+    back to the corner."""
+    from pipelines.lines import ScanSamples
+    from pipelines.lines import kernel as Kn
+    from pipelines.lines.synthetic import cast
+
+    step = math.radians(0.5)
+    beams = -0.2 + step * np.arange(70)
+    segs = np.array([[[2.0, -1.0], [2.0, 0.3]], [[2.0, 0.3], [2.6, 1.2]]])
+    r = cast(np.zeros((70, 2)), beams, segs)
+    if noise_seed is not None:
+        r = r + np.random.default_rng(noise_seed).normal(0.0, 0.01, 70)
+    first_b = int(np.searchsorted(beams, math.atan2(0.3, 2.0)))  # first beam on the next face
+
+    def run(turn_sigma):
+        tr = LineTracker(replace(QUIET, sigma_fixed_m=0.01, grow_test_turn_sigma=turn_sigma))
+        tr._compact(8)
+        tr.alive[0], tr.fid[0], tr.nupd[0], tr._next_id[0] = 1, 0, 100, 1
+        tr.X[0] = (2.0, 0.0)
+        tr.P[0] = np.diag([1e-6, 1e-6])
+        Kn.beam_line(0.0, 0.0, beams[0] - 0.5 * step, tr.RAY[0, 0])
+        Kn.beam_line(0.0, 0.0, beams[first_b + 2] + 0.5 * step, tr.RAY[0, 1])
+        scan = ScanSamples.from_scan(beams[0], step, 1e-5, r, sigma_r=np.full(70, 0.01),
+                                     range_min_m=0.1, range_max_m=10.0)
+        rep = tr.step(scan, 0, 0.0)
+        i = int(np.flatnonzero(rep.feature_id == 0)[0])
+        return [e for e in rep.events if "end test" in e.reason], float(rep.endpoints[i, 1, 1])
+
+    ev, end_y = run(6.0)
+    assert [e.sample_index for e in ev] == [first_b] and end_y == pytest.approx(0.3, abs=0.005)
+    ev, end_y = run(0.0)  # no witness: the three stay inside the extent
+    assert ev == [] and end_y > 0.33
