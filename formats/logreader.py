@@ -182,7 +182,8 @@ class TopicStats:
     rejected; ``duplicates`` / ``out_of_order``: dropped for a stamp equal to /
     older than the last delivered one on the topic (``TFMessage`` topics: per child
     frame, and only when no transform of the message is new); ``bad``: undecodable,
-    invalid or rejected by the consumer; ``zero_stamp``: header stamp 0, log time used.
+    invalid or rejected by the consumer; ``zero_stamp``: header stamp 0, log time used;
+    ``gps_time``: stamped in GPS time, moved back to UTC (:class:`ClockCheck`).
     """
 
     read: int = 0
@@ -191,6 +192,7 @@ class TopicStats:
     out_of_order: int = 0
     bad: int = 0
     zero_stamp: int = 0
+    gps_time: int = 0
 
     def as_dict(self) -> dict[str, int]:
         return asdict(self)
@@ -526,6 +528,21 @@ def _ros2_ranges(path: Path) -> dict[str, tuple[int | None, int | None]]:
 
 MAX_CLOCK_SKEW_S = 10.0  # header stamps further than this from another topic's, against
 CLOCK_PROBE_MESSAGES = 3  # the recording time: another clock (median of each topic's first few)
+# GPS time runs ahead of UTC by the leap seconds since 1980 (IERS Bulletin C): from each date
+# (UTC, ns since the epoch) on, GPS - UTC in seconds
+GPS_UTC_LEAP_S = ((915148800_000000000, 13), (1136073600_000000000, 14),
+                  (1230768000_000000000, 15), (1341100800_000000000, 16),
+                  (1435708800_000000000, 17), (1483228800_000000000, 18))
+GPS_TIME_TOLERANCE_S = 1.0  # |header − log − (GPS − UTC)| within this: stamped in GPS time
+
+
+def gps_utc_offset_s(utc_ns: int) -> int:
+    """GPS − UTC (s) at ``utc_ns``; 0 before 1999 (where the table starts)."""
+    off = 0
+    for since, leap in GPS_UTC_LEAP_S:
+        if utc_ns >= since:
+            off = leap
+    return off
 
 
 class ClockCheck:
@@ -538,25 +555,47 @@ class ClockCheck:
     than :data:`MAX_CLOCK_SKEW_S` stop the read naming both. A log re-recorded in sim time
     shifts every topic alike and passes. TF topics (static transforms keep old stamps), zero
     stamps and topics with fewer messages than the probe (a latched message) are not judged.
+
+    GPS time. Some GNSS drivers stamp their messages in GPS time, which runs ahead of UTC by
+    the leap seconds (18 s since 2017). A topic whose first stamped message leads its recording
+    time by GPS − UTC at that date (within :data:`GPS_TIME_TOLERANCE_S`) is read with every
+    stamp moved back by it, with one warning (``TopicStats.gps_time``), before it is judged.
     """
 
-    def __init__(self, path: Path, counts: Mapping[str, int]) -> None:
-        self.path, self._counts = path, counts
+    def __init__(self, path: Path, counts: Mapping[str, int],
+                 stats: Mapping[str, TopicStats] | None = None) -> None:
+        self.path, self._counts, self._stats = path, counts, stats or {}
         self._probe: dict[str, list[int]] = {}
         self._offsets: dict[str, float] = {}  # topic -> its clock offset, ns
+        self._shift: dict[str, int] = {}  # topic -> ns its stamps move back (GPS time), 0 none
 
-    def see(self, topic: str, record: Any, t_ns: int, log_ns: int) -> None:
+    def see(self, topic: str, record: Any, t_ns: int, log_ns: int) -> int:
+        """Judge one message; returns its time, moved back to UTC if the topic is in GPS time."""
+        if isinstance(record, TFMessage) or not _record_stamp(record):
+            return t_ns  # no header, or a zero stamp (read at its log time)
+        shift = self._shift.get(topic)
+        if shift is None:
+            leap = gps_utc_offset_s(log_ns)
+            ahead = (t_ns - log_ns) * 1e-9
+            shift = self._shift[topic] = int(leap * 1e9) if (
+                leap and abs(ahead - leap) <= GPS_TIME_TOLERANCE_S) else 0
+            if shift:
+                log.warning("%s: topic %s is stamped in GPS time (%+.3f s from its recording "
+                            "time, GPS − UTC = %d s): its stamps are moved back by %d s",
+                            self.path, topic, ahead, leap, leap)
+        if shift:
+            t_ns -= shift
+            st = self._stats.get(topic)
+            if st is not None:
+                st.gps_time += 1
         probe = self._probe.get(topic)
         if probe is None:
-            if topic in self._offsets or isinstance(record, TFMessage) or \
-                    self._counts.get(topic, 0) < CLOCK_PROBE_MESSAGES:
-                return
+            if topic in self._offsets or self._counts.get(topic, 0) < CLOCK_PROBE_MESSAGES:
+                return t_ns
             probe = self._probe[topic] = []
-        if not _record_stamp(record):  # no header, or a zero stamp (read at its log time)
-            return
         probe.append(t_ns - log_ns)
         if len(probe) < CLOCK_PROBE_MESSAGES:
-            return
+            return t_ns
         del self._probe[topic]
         offset = float(sorted(probe)[len(probe) // 2])
         for other, off in self._offsets.items():
@@ -567,6 +606,7 @@ class ClockCheck:
                     "clocks (a device clock not synced?); --time-source log orders every message "
                     "by its recording time instead", topic=topic)
         self._offsets[topic] = offset
+        return t_ns
 
 
 class Log:
@@ -695,7 +735,7 @@ class Log:
         # decode() would call for the type
         decoders = {t: DECODERS[normalize_msgtype(mt)] for t, mt in msgtypes.items()}
         stats = self.stats
-        clocks = ClockCheck(self.path, {t.name: t.count for t in self.topics}) \
+        clocks = ClockCheck(self.path, {t.name: t.count for t in self.topics}, stats) \
             if self.time_source == "header" else None
         raw = self._backend.iter_raw(set(topic_roles))
         while True:
@@ -721,7 +761,7 @@ class Log:
                 record = decoders[topic](deser())
                 t_ns = self._t_ns(record, log_ns, topic)
                 if clocks is not None:
-                    clocks.see(topic, record, t_ns, log_ns)
+                    t_ns = clocks.see(topic, record, t_ns, log_ns)
             except DecodeError as err:
                 reason = str(err)
                 if not self.skip_bad:

@@ -42,7 +42,7 @@ def test_every_type_round_trips_exactly(tmp_path, container, kit):
         assert m.log_ns == log_ns
         kit.assert_same(m.record, rec, topic)
     assert stats["/odom"] == {"read": 2, "used": 2, "duplicates": 0, "out_of_order": 0,
-                              "bad": 0, "zero_stamp": 0}
+                              "bad": 0, "zero_stamp": 0, "gps_time": 0}
 
 
 def test_ros2_mcap_storage_file_reads_as_plain_mcap(tmp_path, kit):
@@ -172,7 +172,7 @@ def test_duplicates_out_of_order_and_zero_stamps(tmp_path, kit, caplog):
     assert [m.t_ns for m in got] == [1 * s, 2 * s, 3 * s, 5 * s, 7 * s]
     assert [m.index for m in got] == [0, 1, 3, 4, 6]
     assert st == {"read": 7, "used": 5, "duplicates": 1, "out_of_order": 1, "bad": 0,
-                  "zero_stamp": 1}
+                  "zero_stamp": 1, "gps_time": 0}
     text = caplog.text
     assert "duplicate" in text and "out-of-order" in text and "zero header stamps" in text
     with open_log(path, time_source="log") as log:

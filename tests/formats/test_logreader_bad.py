@@ -166,7 +166,8 @@ def test_nan_pose_is_an_error_and_skip_bad_counts_it(tmp_path):
     got, log = _read_all(p, skip_bad=True)
     assert [m.index for m in got] == [0, 1, 3]
     assert log.stats["/mocap/pose"].as_dict() == {"read": 4, "used": 3, "duplicates": 0,
-                                                  "out_of_order": 0, "bad": 1, "zero_stamp": 0}
+                                                  "out_of_order": 0, "bad": 1, "zero_stamp": 0,
+                                                  "gps_time": 0}
 
 
 def test_bad_cloud_skipped_with_skip_bad(tmp_path):

@@ -33,10 +33,10 @@ def _tf(stamp_ns: int) -> r.TFMessage:
 
 
 def _write(path: Path, imu_offset_ns: int, pose_offset_ns: int = 50_000_000,
-           extra: tuple = ()) -> Path:
+           extra: tuple = (), t0: int = T0) -> Path:
     with LogWriter(path, "mcap") as w:
         for k in range(20):  # 10 Hz, 2 s
-            t = T0 + k * S // 10
+            t = t0 + k * S // 10
             w.write("/imu", _imu(t + imu_offset_ns), t)
             w.write("/pose", _pose(t - pose_offset_ns), t + 1)  # stamped 50 ms before arrival
         for topic, rec, t in extra:
@@ -79,3 +79,41 @@ def test_sim_time_latched_and_tf_messages_pass(tmp_path: Path) -> None:
         *((("/tf", _tf(old + k), T0 + k * S // 10)) for k in range(5)),  # TF stamped long ago
     ))
     assert len(_read(extra)) == 40 + 1 + 5
+
+
+def _read_all(path: Path) -> tuple[list, dict]:
+    with open_log(path) as log:
+        msgs = list(log.messages({"imu": "/imu", "ground_truth": "/pose"}))
+        return msgs, {t: s.as_dict() for t, s in log.stats.items()}
+
+
+def test_a_topic_stamped_in_gps_time_is_moved_back_to_utc(tmp_path: Path, caplog) -> None:
+    # 2023: GPS − UTC = 18 s; a GNSS driver stamping in GPS time leads the recording by 18 s
+    path = _write(tmp_path / "gps.mcap", imu_offset_ns=18 * S - 20_000_000)  # 20 ms latency
+    with caplog.at_level("WARNING"):
+        msgs, stats = _read_all(path)
+    assert len(msgs) == 40
+    imu = [m for m in msgs if m.topic == "/imu"]
+    assert all(m.t_ns == m.log_ns - 20_000_000 for m in imu)  # on the recording clock again
+    assert stats["/imu"]["gps_time"] == 20 and stats["/pose"]["gps_time"] == 0
+    assert "stamped in GPS time" in caplog.text and "moved back by 18 s" in caplog.text
+    # merged by header time: each imu message (20 ms latency) after its pose (50 ms)
+    assert [m.topic for m in msgs[:4]] == ["/pose", "/imu", "/pose", "/imu"]
+
+
+def test_the_leap_seconds_of_the_logs_date_and_nothing_else_count_as_gps_time(
+        tmp_path: Path) -> None:
+    from formats import logreader
+
+    assert logreader.gps_utc_offset_s(T0) == 18
+    assert logreader.gps_utc_offset_s(1_451_606_400 * S) == 17  # 2016-01-01
+    assert logreader.gps_utc_offset_s(0) == 0
+    # a log recorded in 2016 (17 s) whose fixes lead by 17 s
+    path = _write(tmp_path / "gps2016.mcap", imu_offset_ns=17 * S, t0=1_460_000_000 * S)
+    msgs, stats = _read_all(path)
+    assert stats["/imu"]["gps_time"] == 20
+    assert all(m.t_ns == m.log_ns for m in msgs if m.topic == "/imu")
+    # 25 s ahead, or 18 s behind, is no leap-second count: another clock
+    for off in (25 * S, -18 * S):
+        with pytest.raises(LogFormatError, match="different clocks"):
+            _read_all(_write(tmp_path / f"other{off}.mcap", imu_offset_ns=off))

@@ -125,7 +125,7 @@ def test_undeserialisable_message_names_topic_and_index(tmp_path, fmt, kw, name,
     got, log = _read(p, skip_bad=True)
     assert [m.index for m in got] == [0, 1, 3]
     assert log.stats["/mocap/pose"].as_dict() == {"read": 4, "used": 3, "duplicates": 0,
-                                                  "out_of_order": 0, "bad": 1, "zero_stamp": 0}
+                                                  "out_of_order": 0, "bad": 1, "zero_stamp": 0, "gps_time": 0}
     assert log.read_error is None
 
 

@@ -47,9 +47,9 @@ def test_tf_duplicates_are_per_child_frame(tmp_path, container, kit):
     assert got == [("/tf_static", 0), ("/tf", 0), ("/tf", 1), ("/tf", 2), ("/tf_static", 2),
                    ("/tf", 5)]
     assert stats["/tf"] == {"read": 6, "used": 4, "duplicates": 1, "out_of_order": 1,
-                            "bad": 0, "zero_stamp": 0}
+                            "bad": 0, "zero_stamp": 0, "gps_time": 0}
     assert stats["/tf_static"] == {"read": 3, "used": 2, "duplicates": 1, "out_of_order": 0,
-                                   "bad": 0, "zero_stamp": 3}
+                                   "bad": 0, "zero_stamp": 3, "gps_time": 0}
 
 
 def test_tf_with_log_time_keeps_every_message(tmp_path, kit):

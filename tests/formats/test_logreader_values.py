@@ -143,7 +143,8 @@ def test_skip_bad_counts_every_invalid_message(value_log, kit):
         kit.assert_same(m.record, INVALID[m.topic.split("/")[-1]][0], m.topic)
     for case in INVALID:
         assert stats[f"/bad/{case}"] == {"read": 2, "used": 1, "duplicates": 0,
-                                         "out_of_order": 0, "bad": 1, "zero_stamp": 0}, case
+                                         "out_of_order": 0, "bad": 1, "zero_stamp": 0,
+                                         "gps_time": 0}, case
 
 
 def test_nan_inf_where_valid_is_kept(value_log, kit):
