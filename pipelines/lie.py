@@ -244,6 +244,14 @@ def project_to_so3(M: np.ndarray) -> np.ndarray:
     return U @ D @ Vt
 
 
+def matrix_to_rpy(R: np.ndarray) -> tuple[float, float, float]:
+    """``(roll, pitch, yaw)`` (ZYX Tait–Bryan, rad) of a rotation, the inverse of
+    :func:`pose_from_xyz_rpy`'s (pitch in [−π/2, π/2])."""
+    pitch = math.asin(max(-1.0, min(1.0, -float(R[2, 0]))))
+    return (math.atan2(float(R[2, 1]), float(R[2, 2])), pitch,
+            math.atan2(float(R[1, 0]), float(R[0, 0])))
+
+
 def pose_from_xyz_rpy(v: Sequence[float]) -> np.ndarray:
     """``(4, 4)`` pose from ``(x, y, z, roll, pitch, yaw)`` (ZYX Tait–Bryan angles, rad)."""
     x, y, z, roll, pitch, yaw = (float(a) for a in v)

@@ -64,6 +64,12 @@ class GpsSlamRunConfig:
             with the missing link named) or ``config`` (``imu_xyz_rpy`` whatever the log holds).
         imu_xyz_rpy: ``T_body_imu`` as x, y, z (m) and roll, pitch, yaw (rad, ZYX), for an IMU
             mounted rotated against the body in a log without its transform.
+        imu_yaw_check_deg: an IMU turned about z is not seen by gravity: its horizontal
+            specific force is compared with the wheel odometry's acceleration over the first
+            20 s of driving (:mod:`pipelines.gps_slam.imu_check`), the angle between them is a
+            note, and beyond this many degrees the run stops naming ``imu_xyz_rpy`` when the IMU
+            was taken as aligned (no transform, nothing set), or is ``degraded`` when a transform
+            or ``imu_xyz_rpy`` says otherwise. 20. ``None``: not checked.
         output_rate_hz: rate of the written trajectory (the filter runs at the IMU rate).
         initial_yaw_deg: initial heading, degrees counter-clockwise from east; ``None``: from
             the IMU's orientation when it has one, else from the first metres of GPS motion.
@@ -85,6 +91,7 @@ class GpsSlamRunConfig:
     body_frame: str = "base_link"
     imu_extrinsic: str = "auto"
     imu_xyz_rpy: tuple[float, float, float, float, float, float] | None = None
+    imu_yaw_check_deg: float | None = 20.0
     output_rate_hz: float = 10.0
     initial_yaw_deg: float | None = None
     initial_enu_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
@@ -104,6 +111,7 @@ class GpsSlamRunConfig:
             "body_frame": Rule("text"),
             "imu_extrinsic": choice("auto", "tf", "config"),
             "imu_xyz_rpy": optional(vector(6)),
+            "imu_yaw_check_deg": optional(number(gt=0, le=180)),
             "output_rate_hz": number(gt=0, le=1000),
             "initial_yaw_deg": optional(number(ge=-360, le=360)),
             "initial_enu_m": vector(3),

@@ -42,7 +42,7 @@ from typing import Any
 import numpy as np
 
 from formats import records as r
-from formats.errors import DataError, PipelineError, TopicError, UsageError
+from formats.errors import ConfigError, DataError, PipelineError, TopicError, UsageError
 from pipelines import lie
 from pipelines.common.frames import FrameTree, same_frame
 from pipelines.common.odometry import OdometryTwist
@@ -52,6 +52,7 @@ from pipelines.common.wheels import MAX_RATE_RADPS, MAX_SPEED_MPS, WheelEncoders
 from pipelines.geodesy import LocalTangentPlane, ecef_to_geodetic, normal_gravity_ms2
 from pipelines.gps_slam import gnss, pseudorange
 from pipelines.gps_slam.config import chi2_ppf
+from pipelines.gps_slam.imu_check import ImuYawCheck
 from pipelines.gps_slam.ins import (
     ErrorStateIns,
     InsState,
@@ -170,6 +171,7 @@ class GpsSlamRun:
         self.notes: list[str] = []
         self.degraded: list[str] = []  # why the result should not be trusted as it is
         self._imu_assumed_aligned = False  # no TF for the IMU's frame: identity taken
+        self._imu_tilted = False  # its gravity off its z axis at the start (flagged there)
         self.track = Columns(TRACK_COLUMNS, rows)
         self.fixes = Columns(FIX_COLUMNS, rows)
         self.dropped = Columns(FIX_COLUMNS, rows)
@@ -179,6 +181,8 @@ class GpsSlamRun:
                                      "kappa1_counts_per_m", GpsSlamRunConfig.kappa1_counts_per_m,
                                      cfg.wheel_signs, "wheel_signs")
         self._twist_last = (0.0, 0.0)  # the odometry held between samples (no IMU)
+        self._imu_yaw = ImuYawCheck() if (self.use_imu and self.odometry_source != "none"
+                                          and cfg.imu_yaw_check_deg is not None) else None
         self._R_body_imu: np.ndarray | None = None
         self._l_imu = np.zeros(3)  # IMU position in the body frame
         self._l_gps: dict[str, np.ndarray] = {}
@@ -220,6 +224,40 @@ class GpsSlamRun:
                 self._imu_assumed_aligned = True  # in its own frame, the body's, or none
             self._R_body_imu, self._l_imu = T[:3, :3], T[:3, 3]
         return self._R_body_imu
+
+    def _judge_imu_yaw(self) -> None:
+        """The IMU's yaw against the odometry (:mod:`.imu_check`), once decided: a note; turned
+        beyond ``imu_yaw_check_deg`` with the IMU taken as aligned (no transform, nothing
+        configured), a ``ConfigError`` saying what to set; with a transform or ``imu_xyz_rpy``
+        that says otherwise, ``degraded``."""
+        assert self._imu_yaw is not None
+        res = self._imu_yaw.result
+        if self._imu_tilted:
+            return  # its x, y are not the body's horizontal plane: the start check said so
+        if res is None:
+            self.notes.append("the IMU's yaw against the wheel odometry was not checked: the "
+                              "robot never accelerated enough")
+            return
+        self.notes.append(f"IMU yaw against the wheel odometry: {res.yaw_deg:+.1f}° (agreement "
+                          f"{res.agreement:.2f} over {res.seconds:.0f} s of driving)")
+        turned = self._imu_yaw.turned(float(self.cfg.imu_yaw_check_deg or 0.0))
+        if turned is None:
+            return
+        body = self.cfg.body_frame
+        R = self._R_body_imu if self._R_body_imu is not None else np.eye(3)
+        # the data fit a ≈ Rz(ψ) R f_imu: the IMU's pose in the body is Rz(ψ) R
+        rpy = [*self._l_imu, *lie.matrix_to_rpy(
+            lie.so3_exp(np.array([0.0, 0.0, math.radians(turned.yaw_deg)])) @ R)]
+        fix = f"imu_xyz_rpy=[{', '.join(f'{x + 0.0:.3g}' for x in rpy)}]"
+        what = (f"the IMU's horizontal axes are turned {turned.yaw_deg:+.0f}° about z against "
+                f"the wheel odometry's (its specific force against the odometry's acceleration "
+                f"over {turned.seconds:.0f} s of driving, agreement {turned.agreement:.2f})")
+        if self._imu_assumed_aligned:
+            raise ConfigError(f"gps-slam: {what}, and the log has no transform {body} -> the "
+                              f"IMU's frame: publish it on /tf_static or set {fix} "
+                              f"(imu_yaw_check_deg=none skips this check)")
+        self.degraded.append(f"{what}, against the IMU pose in use (TF or imu_xyz_rpy): "
+                             f"check it ({fix} would turn it)")
 
     def _gps_lever(self, frame: str) -> np.ndarray:
         """The antenna's position relative to the IMU, body frame."""
@@ -519,6 +557,7 @@ class GpsSlamRun:
                 b_g = np.array([b_g[0], b_g[1], b_g[2] - w_odo])
             g_dir = np.mean(f, axis=0)  # at rest the specific force points up the body z axis
             tilt = lie.angle_from_z_deg(g_dir)
+            self._imu_tilted = tilt > MAX_START_TILT_DEG
             if self._imu_assumed_aligned and tilt > MAX_START_TILT_DEG:
                 frame = imu[0][1].header.frame_id
                 where = f"the log has no transform {cfg.body_frame} -> {frame}" \
@@ -626,6 +665,8 @@ class GpsSlamRun:
             self._advance(t_ns)
             self._imu_last = (w, f)
             self.counts["imu_samples"] += 1
+            if self._imu_yaw is not None:
+                self._imu_yaw.imu(f)
             return True
         if role == "gps":
             return self._gps(t_ns, record)
@@ -637,6 +678,10 @@ class GpsSlamRun:
         self._advance(t_ns)
         v, w = twist
         self._twist_last = (v, w)
+        if self._imu_yaw is not None and not self._imu_yaw.done:
+            self._imu_yaw.twist(t_ns, v, w)
+            if self._imu_yaw.done:
+                self._judge_imu_yaw()
         if self.use_imu:
             ins = self.cfg.ins
             omega = np.array([0.0, 0.0, w]) if self._imu_last is None else \

@@ -174,11 +174,13 @@ def test_bad_options_and_a_log_without_a_valid_fix(log: Path, sim, tmp_path: Pat
     assert not (tmp_path / "o").exists() and not (tmp_path / "o2").exists()
 
 
-def _rotated_imu(sim, keep_tf: bool) -> list[tuple[str, int, Any]]:
-    """The IMU mounted upside down and turned 90° against base_link (its data in its own frame)."""
+def _rotated_imu(sim, keep_tf: bool, seq: str = "zx",
+                 angles_deg: tuple[float, ...] = (90, 180)) -> list[tuple[str, int, Any]]:
+    """The IMU mounted rotated against base_link (its data in its own frame): by default upside
+    down and turned 90°; ``keep_tf``: the log's transform says so."""
     from scipy.spatial.transform import Rotation
 
-    R_bi = Rotation.from_euler("zx", [90, 180], degrees=True)
+    R_bi = Rotation.from_euler(seq, list(angles_deg), degrees=True)
     out = []
     for topic, t, rec in sim:
         if topic == "/imu/data":
@@ -242,6 +244,45 @@ def test_a_rotated_imu_without_tf_is_fixed_by_imu_xyz_rpy(sim, run: Path, tmp_pa
     res = scanloc("run", log, "--pipeline", "gps-slam", "--no-plots",
                   "--set", "imu_extrinsic=config", "--out", tmp_path / "c")
     assert res.exit_code == 2 and "imu_xyz_rpy" in res.output
+
+
+@pytest.mark.parametrize("yaw_deg", [90.0, -35.0])
+def test_an_imu_turned_about_z_without_its_transform_stops_the_run_naming_the_fix(
+        sim, run: Path, tmp_path: Path, yaw_deg: float) -> None:
+    """Gravity does not see a turn about z. The IMU's horizontal force against the wheel
+    odometry's acceleration does: without a transform the run stops (exit 2) with the angle and
+    the ``imu_xyz_rpy`` that fixes it, and with that setting it matches the aligned run."""
+    log = write(tmp_path / "yaw.mcap", _rotated_imu(sim, False, "z", (yaw_deg,)))
+    res = scanloc("run", log, "--pipeline", "gps-slam", "--origin", ORIGIN, "--no-plots",
+                  "--out", tmp_path / "stop")
+    assert res.exit_code == 2, res.output
+    got = re.search(r"turned ([+-]\d+)° about z .*set imu_xyz_rpy=(\[[^\]]*\])", res.output)
+    assert got is not None, res.output
+    assert abs(float(got.group(1)) - yaw_deg) <= 3.0
+    m = run_ok(log, tmp_path / "fixed", "--no-plots", "--set", f"imu_xyz_rpy={got.group(2)}")
+    assert m["status"] == "complete", m["degraded"]
+    assert any(n.startswith("IMU yaw against the wheel odometry: ") for n in m["notes"])
+    _, e = horizontal_errors(tmp_path / "fixed" / "trajectory_ekfi.tum",
+                             tmp_path / "fixed" / "ground_truth.tum")
+    _, e0 = horizontal_errors(run / "trajectory_ekfi.tum", run / "ground_truth.tum")
+    assert abs(np.sqrt(np.mean(e ** 2)) - np.sqrt(np.mean(e0 ** 2))) < 0.05
+    # the check off: the run goes on, and is far off (what the check is for)
+    m = run_ok(log, tmp_path / "off", "--no-plots", "--set", "imu_yaw_check_deg=none")
+    _, e1 = horizontal_errors(tmp_path / "off" / "trajectory_ekfi.tum",
+                              tmp_path / "off" / "ground_truth.tum")
+    assert np.sqrt(np.mean(e1 ** 2)) > 2 * np.sqrt(np.mean(e0 ** 2))
+
+
+def test_a_transform_that_disagrees_with_the_imus_yaw_marks_the_run_degraded(
+        sim, tmp_path: Path) -> None:
+    msgs = _rotated_imu(sim, False, "z", (60.0,))
+    tf = [(topic, t, rec) for topic, t, rec in sim if topic == "/tf_static"]
+    m = run_ok(write(tmp_path / "tfwrong.mcap", msgs + tf), tmp_path / "w",
+               "--no-plots")  # the log's transform: the IMU aligned; its data: turned 60°
+    assert m["status"] == "degraded"
+    said = [re.search(r"turned ([+-]\d+)° about z", d) for d in m["degraded"]
+            if "against the IMU pose in use" in d]
+    assert said and said[0] is not None and abs(float(said[0].group(1)) - 60.0) <= 3.0
 
 
 def _start_of(gt_path: Path) -> tuple[str, float, np.ndarray]:
