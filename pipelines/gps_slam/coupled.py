@@ -81,7 +81,9 @@ class CoupledRun:
                                   outages_s=outages_s)
         self.coupled.velocity_aid = self._aid
         self.coupled.fix_listener = self._fix
-        self.roles_read = (*self.alone.roles_read, "image", "image_info")
+        self.roles_read = (*self.alone.roles_read, "image",
+                           *(("image_info",) if "image_info" in roles
+                             and cfg.vslam.camera_intrinsics is None else ()))
         self.counts: Counter[str] = Counter()
         self.notes: list[str] = []
         self.degraded: list[str] = []
@@ -101,7 +103,7 @@ class CoupledRun:
     # --- inputs -----------------------------------------------------------------------------
     def feed(self, role: str, t_ns: int, record: Any) -> bool:
         if role == "image_info":
-            if self._info is None:
+            if self._info is None and self.cfg.vslam.camera_intrinsics is None:
                 self._info = record
             return True
         if role == "image":
@@ -216,7 +218,8 @@ class CoupledRun:
         if self.cfg.vslam.mode == "off":
             return False
         self.counts["images"] += 1
-        if self._info is None:
+        intrinsics = self.cfg.vslam.camera_intrinsics
+        if self._info is None and intrinsics is None:
             self.counts["images_before_camera_info"] += 1
             return True
         self._frame_n += 1
@@ -232,6 +235,13 @@ class CoupledRun:
         except DataError:
             self.counts["images_undecodable"] += 1
             return False
+        if self._info is None:
+            assert intrinsics is not None
+            self._info = _info_from_intrinsics(intrinsics, image)
+            self.notes.append(f"camera intrinsics fx, fy, cx, cy = {list(intrinsics)} from "
+                              f"vslam.camera_intrinsics, no distortion, "
+                              f"{self._info.width}x{self._info.height} from the first image (the "
+                              "log's CameraInfo is not used)")
         if self.vslam is None and not self._start_vslam(t_ns, record.header.frame_id):
             return True
         vs = self.vslam
@@ -277,6 +287,16 @@ class CoupledRun:
         self.alone.close()
         self.coupled.close()
         self._blas.restore_original_limits()
+
+
+def _info_from_intrinsics(fx_fy_cx_cy: tuple[float, float, float, float],
+                          image: r.Image) -> r.CameraInfo:
+    """A distortion-free ``CameraInfo`` of ``image``'s size from ``vslam.camera_intrinsics``."""
+    fx, fy, cx, cy = (float(x) for x in fx_fy_cx_cy)
+    K = np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
+    h, w = image.pixels.shape[:2]
+    return r.CameraInfo(image.header, int(h), int(w), "plumb_bob", np.zeros(5), K, np.eye(3),
+                        np.hstack([K, np.zeros((3, 1))]))
 
 
 def _rpy(R: np.ndarray) -> tuple[float, float, float]:

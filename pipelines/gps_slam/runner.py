@@ -851,15 +851,22 @@ def make_runner(ctx: RunContext) -> RunnerAdapter:
         raise UsageError("gps-slam: gnss=none needs --origin LAT,LON,ALT: where the robot "
                          "starts (the geo-referenced outputs are placed from it)")
     outages = gnss.parse_outages(ctx.options.get("gps_outage") or ())
-    camera = "image" in ctx.roles and "image_info" in ctx.roles
+    intrinsics = cfg.vslam.camera_intrinsics is not None
+    camera = "image" in ctx.roles and ("image_info" in ctx.roles or intrinsics)
     if cfg.vslam.mode == "on" and not camera:
         missing = " and ".join(k for k in ("image", "image_info") if k not in ctx.roles)
         raise TopicError(f"gps-slam: vslam.mode=on needs a camera: no topic for role {missing} "
-                         "(name it with --topic ROLE=TOPIC)")
+                         "(name it with --topic ROLE=TOPIC; without a CameraInfo topic, set "
+                         "vslam.camera_intrinsics=[fx, fy, cx, cy])")
     if camera and cfg.vslam.mode != "off":
         from pipelines.gps_slam.coupled import CoupledPipeline, CoupledRun
 
         return CoupledPipeline(CoupledRun(cfg, roles=ctx.roles, frames=ctx.frames, rows=ctx.rows,
                                           origin=origin, outages_s=outages))
-    return GpsSlamPipeline(GpsSlamRun(cfg, roles=ctx.roles, frames=ctx.frames, rows=ctx.rows,
-                                      origin=origin, outages_s=outages))
+    run = GpsSlamRun(cfg, roles=ctx.roles, frames=ctx.frames, rows=ctx.rows, origin=origin,
+                     outages_s=outages)
+    if "image" in ctx.roles and cfg.vslam.mode != "off":
+        run.notes.append(f"images on {ctx.roles['image']} but no CameraInfo topic (role "
+                         "image_info): the visual SLAM is off; set vslam.camera_intrinsics="
+                         "[fx, fy, cx, cy] to run it")
+    return GpsSlamPipeline(run)

@@ -234,3 +234,51 @@ def test_without_gps_the_camera_and_the_odometry_carry_the_run(runs: dict[str, P
     # measured: RMS 0.87 m EKF-I, 3.1 m fused (its position rides on the coupled EKF-I's
     # speed; docs/gps-slam-vslam.md, "Known limitations"); a wrong origin or heading is tens
     assert rms(out["ekfi"]) < 2.0 and rms(out["fused"]) < 6.0
+
+
+def _without_camera_info(log: Path, out: Path) -> tuple[Path, list[float]]:
+    """The log rewritten without its CameraInfo topic (a recording that left it out), and that
+    topic's fx, fy, cx, cy."""
+    from formats.logreader import open_log
+    from formats.logwriter import LogWriter
+
+    k = None
+    with open_log(log, time_source="log") as lg, LogWriter(out, "mcap") as w:
+        for m in lg.messages({f"r{i}": t.name for i, t in enumerate(lg.topics)}):
+            if isinstance(m.record, CameraInfo):
+                K = np.asarray(m.record.K).reshape(3, 3)
+                k = [K[0, 0], K[1, 1], K[0, 2], K[1, 2]]
+                continue
+            w.write(m.topic, m.record, m.log_ns)
+    assert k is not None
+    return out, [float(x) for x in k]
+
+
+def test_images_without_camera_info_run_the_vslam_only_with_camera_intrinsics(
+        log: Path, runs: dict[str, Path], tmp_path: Path) -> None:
+    bare, k = _without_camera_info(log, tmp_path / "noinfo.mcap")
+    res = invoke("-q", "run", bare, "--pipeline", "gps-slam", "--origin", ORIGIN, "--out",
+                 tmp_path / "off", "--no-plots")
+    assert res.exit_code == 0, res.output
+    m = json.loads((tmp_path / "off" / "manifest.json").read_text())
+    assert any("no CameraInfo topic" in n and "vslam.camera_intrinsics" in n for n in m["notes"])
+    assert not (tmp_path / "off" / "trajectory_fused.tum").exists()
+    res = invoke("-q", "run", bare, "--pipeline", "gps-slam", "--origin", ORIGIN, "--out",
+                 tmp_path / "on", "--no-plots", "--set", f"vslam.camera_intrinsics={k}")
+    assert res.exit_code == 0, res.output
+    m = json.loads((tmp_path / "on" / "manifest.json").read_text())
+    assert any("from vslam.camera_intrinsics" in n for n in m["notes"])
+    # the simulated camera has no distortion: the same camera model, the same fused solution
+    _, x, _ = tum(tmp_path / "on" / "trajectory_fused.tum")
+    _, x0, _ = tum(runs["coupled"] / "trajectory_fused.tum")
+    assert x.shape == x0.shape and np.max(np.abs(x - x0)) < 1e-6
+
+
+def test_an_uncalibrated_camera_info_names_camera_intrinsics() -> None:
+    from pipelines.gps_slam.vslam.camera import CameraModel
+
+    info = replace(_info(), K=np.zeros((3, 3)))
+    with pytest.raises(DataError, match=r"vslam\.camera_intrinsics"):
+        CameraModel.from_info(info, np.eye(3), np.zeros(3))
+    with pytest.raises(Exception, match="fx and fy must be > 0"):
+        VslamConfig(camera_intrinsics=(0.0, 277.0, 159.5, 119.5))

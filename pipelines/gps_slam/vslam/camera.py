@@ -53,7 +53,9 @@ class CameraModel:
         model = info.distortion_model or ""
         where = f"CameraInfo ({info.header.frame_id or 'no frame'})"
         if not (np.all(np.isfinite(K)) and K[0, 0] > 0 and K[1, 1] > 0):
-            raise DataError(f"{where}: K has no positive finite focal length: {K.tolist()}")
+            raise DataError(f"{where}: K has no positive finite focal length: {K.tolist()} "
+                            "(an uncalibrated camera? set vslam.camera_intrinsics=[fx, fy, cx, "
+                            "cy])")
         if info.width <= 0 or info.height <= 0:
             raise DataError(f"{where}: image size {info.width}x{info.height} is not positive")
         if model not in DISTORTION_MODELS:

@@ -31,7 +31,8 @@ class VslamConfig:
     """The visual SLAM's parameters; the paper's values where it gives them (Berrabah et al. 2011).
 
     Attributes:
-        mode: ``auto`` (run when the log has a camera, role ``image`` with its ``image_info``),
+        mode: ``auto`` (run when the log has a camera, role ``image`` with its ``image_info`` or
+            ``camera_intrinsics``),
             ``on`` (stop with a message when it has none) or ``off`` (part 1 alone); ``true``
             and ``false`` are read as ``on`` and ``off``.
         sigma_px: std of a keypoint's position (px, each axis) in the observation model
@@ -88,6 +89,10 @@ class VslamConfig:
             else ``camera_xyz_rpy``, else a forward-looking camera at the body origin, with a
             note and the run ``degraded``), ``tf`` (TF or stop) or ``config``.
         camera_xyz_rpy: ``T_body_optical`` as x, y, z (m), roll, pitch, yaw (rad, ZYX).
+        camera_intrinsics: ``(fx, fy, cx, cy)`` in pixels of the images, used instead of the
+            log's ``CameraInfo`` (which may then be absent): a log recorded without its
+            camera_info topic, or with an uncalibrated all-zero K. No distortion; the image size
+            is the first image's. ``None``: the CameraInfo (role ``image_info``).
     """
 
     mode: str | bool = "auto"  # a bool is read as on/off (YAML, --set)
@@ -113,6 +118,7 @@ class VslamConfig:
     pyramid_level: int | None = None
     camera_extrinsic: str = "auto"
     camera_xyz_rpy: tuple[float, float, float, float, float, float] | None = None
+    camera_intrinsics: tuple[float, float, float, float] | None = None
 
     def __post_init__(self) -> None:
         if isinstance(self.mode, bool):  # YAML and --set read on/off as booleans
@@ -141,6 +147,7 @@ class VslamConfig:
             "pyramid_level": optional(integer(ge=0, le=4)),
             "camera_extrinsic": choice("auto", "tf", "config"),
             "camera_xyz_rpy": optional(vector(6)),
+            "camera_intrinsics": optional(vector(4)),
         }, prefix="vslam.")
         if self.th_minus >= self.th_plus:
             raise config_error("vslam.th_minus", f"Th⁻ ({self.th_minus}) must be below Th⁺ "
@@ -148,4 +155,7 @@ class VslamConfig:
         if self.camera_extrinsic == "config" and self.camera_xyz_rpy is None:
             raise config_error("vslam.camera_xyz_rpy", "camera_extrinsic=config needs "
                                "camera_xyz_rpy (x, y, z m, roll, pitch, yaw rad)")
+        if self.camera_intrinsics is not None and not min(self.camera_intrinsics[:2]) > 0:
+            raise config_error("vslam.camera_intrinsics", "fx and fy must be > 0, got "
+                               f"{list(self.camera_intrinsics)}")
 
