@@ -183,7 +183,7 @@ class TopicStats:
     older than the last delivered one on the topic (``TFMessage`` topics: per child
     frame, and only when no transform of the message is new); ``bad``: undecodable,
     invalid or rejected by the consumer; ``zero_stamp``: header stamp 0, log time used;
-    ``gps_time``: stamped in GPS time, moved back to UTC (:class:`ClockCheck`).
+    ``gps_time``: stamped in GPS or TAI time, moved back to UTC (:class:`ClockCheck`).
     """
 
     read: int = 0
@@ -534,6 +534,7 @@ GPS_UTC_LEAP_S = ((915148800_000000000, 13), (1136073600_000000000, 14),
                   (1230768000_000000000, 15), (1341100800_000000000, 16),
                   (1435708800_000000000, 17), (1483228800_000000000, 18))
 GPS_TIME_TOLERANCE_S = 1.0  # |header − log − (GPS − UTC)| within this: stamped in GPS time
+TAI_MINUS_GPS_S = 19  # TAI − GPS, fixed: PTP-synced devices (lidars) stamp in TAI unconverted
 
 
 def gps_utc_offset_s(utc_ns: int) -> int:
@@ -556,10 +557,12 @@ class ClockCheck:
     shifts every topic alike and passes. TF topics (static transforms keep old stamps), zero
     stamps and topics with fewer messages than the probe (a latched message) are not judged.
 
-    GPS time. Some GNSS drivers stamp their messages in GPS time, which runs ahead of UTC by
-    the leap seconds (18 s since 2017). A topic whose first stamped message leads its recording
-    time by GPS − UTC at that date (within :data:`GPS_TIME_TOLERANCE_S`) is read with every
-    stamp moved back by it, with one warning (``TopicStats.gps_time``), before it is judged.
+    GPS and TAI time. Some GNSS drivers stamp their messages in GPS time, which runs ahead of
+    UTC by the leap seconds (18 s since 2017), and devices synced by PTP stamp in TAI (GPS + 19
+    s: 37 s since 2017) when their driver does not convert. A topic whose first stamped message
+    leads its recording time by GPS − UTC or TAI − UTC at that date (within
+    :data:`GPS_TIME_TOLERANCE_S`) is read with every stamp moved back by it, with one warning
+    (``TopicStats.gps_time``), before it is judged.
     """
 
     def __init__(self, path: Path, counts: Mapping[str, int],
@@ -577,12 +580,14 @@ class ClockCheck:
         if shift is None:
             leap = gps_utc_offset_s(log_ns)
             ahead = (t_ns - log_ns) * 1e-9
-            shift = self._shift[topic] = int(leap * 1e9) if (
-                leap and abs(ahead - leap) <= GPS_TIME_TOLERANCE_S) else 0
-            if shift:
-                log.warning("%s: topic %s is stamped in GPS time (%+.3f s from its recording "
-                            "time, GPS − UTC = %d s): its stamps are moved back by %d s",
-                            self.path, topic, ahead, leap, leap)
+            shift = 0
+            for scale, lead in (("GPS", leap), ("TAI", leap + TAI_MINUS_GPS_S)):
+                if leap and abs(ahead - lead) <= GPS_TIME_TOLERANCE_S:
+                    shift = int(lead * 1e9)
+                    log.warning("%s: topic %s is stamped in %s time (%+.3f s from its "
+                                "recording time, %s − UTC = %d s): its stamps are moved back "
+                                "by %d s", self.path, topic, scale, ahead, scale, lead, lead)
+            self._shift[topic] = shift
         if shift:
             t_ns -= shift
             st = self._stats.get(topic)

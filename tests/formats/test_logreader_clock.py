@@ -113,6 +113,10 @@ def test_the_leap_seconds_of_the_logs_date_and_nothing_else_count_as_gps_time(
     msgs, stats = _read_all(path)
     assert stats["/imu"]["gps_time"] == 20
     assert all(m.t_ns == m.log_ns for m in msgs if m.topic == "/imu")
+    # a PTP-synced device left in TAI (GPS + 19 s): 37 s ahead in 2023
+    msgs, stats = _read_all(_write(tmp_path / "tai.mcap", imu_offset_ns=37 * S))
+    assert stats["/imu"]["gps_time"] == 20
+    assert all(m.t_ns == m.log_ns for m in msgs if m.topic == "/imu")
     # 25 s ahead, or 18 s behind, is no leap-second count: another clock
     for off in (25 * S, -18 * S):
         with pytest.raises(LogFormatError, match="different clocks"):
