@@ -82,6 +82,8 @@ def _pose(rec: r.Odometry) -> np.ndarray | None:
     """``T_parent_child`` (4, 4) of the message, ``None`` for a pose that is not one."""
     p = np.asarray(rec.position, dtype=np.float64)
     q = np.asarray(rec.quat_xyzw, dtype=np.float64)
-    if not (np.all(np.isfinite(p)) and np.all(np.isfinite(q)) and 0.5 < np.linalg.norm(q) < 2):
+    # |q_i| ≤ 2 first: the norm of a huge (corrupt) quaternion would overflow
+    if not (np.all(np.isfinite(p)) and np.all(np.abs(q) <= 2.0)
+            and 0.5 < np.linalg.norm(q) < 2):
         return None
     return lie.pose(lie.quat_to_matrix(q), p)

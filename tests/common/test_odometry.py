@@ -45,6 +45,9 @@ def test_a_published_twist_a_standing_robot_and_a_bad_pose_are_left_as_they_are(
     assert not published.from_pose and published.v[0] == 0.5 and published.omega[2] == 0.1
     bad = dataclasses.replace(_odom(4 * S, moved), quat_xyzw=np.zeros(4))
     assert not twists.twist(4 * S, bad).from_pose
+    huge = dataclasses.replace(_odom(4 * S + 1, moved), quat_xyzw=np.full(4, 1e300))
+    with np.errstate(over="raise"):  # a corrupt, finite quaternion: not a pose, no overflow
+        assert not twists.twist(4 * S + 1, huge).from_pose
     again = twists.twist(5 * S, _odom(5 * S, lie.pose(Rz, np.array([2.0, 2.0, 0.0]))))
     assert again.from_pose and again.t_prev_ns == 3 * S  # from the last good pose, over 2 s
     np.testing.assert_allclose(again.v, Rz.T @ np.array([0.5, 0.0, 0.0]) / 2.0, atol=1e-12)
