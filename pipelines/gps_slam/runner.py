@@ -527,6 +527,8 @@ class GpsSlamRun:
         self.counts["gnss_epochs_used" if from_epoch else "fixes_used"] += 1
         if fix0.horizontal_only:
             self.counts["fixes_2d"] += 1
+        if not fix0.cov_reported and not from_epoch:
+            self.counts["fixes_fallback_covariance"] += 1  # as _fix counts the later ones
         if not from_epoch or not self._has_fixes:
             self._record_fix(fix0)
         self._finish_start(items, k0)

@@ -128,14 +128,14 @@ def test_fixes_without_position_or_covariance_are_counted(sim, tmp_path: Path) -
                 rec = _edit_fix(rec, latitude_deg=float("nan"))
             elif k == 21:
                 rec = _edit_fix(rec, status=-1)
-            elif k == 22:
+            elif k in (0, 22):  # the first one starts the filter: counted the same way
                 rec = _edit_fix(rec, position_cov_type=0, position_cov=np.zeros((3, 3)))
             k += 1
         msgs.append((topic, t, rec))
     m = run_ok(write(tmp_path / "bad.mcap", msgs), tmp_path / "o", "--no-plots")
     c = m["counts"]
     assert c["fixes_not_finite"] == 1 and c["fixes_no_fix"] == 1
-    assert c["fixes_fallback_covariance"] == 1 and m["status"] == "complete"
+    assert c["fixes_fallback_covariance"] == 2 and m["status"] == "complete"
 
 
 @pytest.mark.parametrize("drop,note", [
