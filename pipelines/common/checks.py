@@ -90,6 +90,13 @@ def config_error(key: str, reason: str) -> Exception:
     return err
 
 
+def check_intrinsics(key: str, value: Any) -> None:
+    """A pinhole ``(fx, fy, cx, cy)`` already checked as ``optional(vector(4))``: fx and fy must
+    be positive (``ConfigError`` naming ``key``)."""
+    if value is not None and not min(value[:2]) > 0:
+        raise config_error(key, f"fx and fy must be > 0, got {list(value)}")
+
+
 def _show(value: Any) -> str:
     return reprlib.repr(value)  # short, also for a huge value
 

@@ -45,7 +45,7 @@ from pipelines.gps_slam.ins import IBG, IBP, IP, ITH, IV, gps_white_covariance
 from pipelines.gps_slam.runconfig import GpsSlamRunConfig
 from pipelines.gps_slam.runner import GpsSlamResult, GpsSlamRun
 from pipelines.gps_slam.vslam.ekf import rotation_body
-from pipelines.lie import pose_from_xyz_rpy
+from pipelines.lie import matrix_to_rpy, pose_from_xyz_rpy
 from pipelines.registry import RunnerAdapter, RunResult
 
 FUSED_COLUMNS: dict[str, tuple[tuple[int, ...], type]] = {
@@ -132,7 +132,7 @@ class CoupledRun:
         P = ins.P
         v = float((R.T @ s.v_enu)[0])
         var_v = float((R.T @ P[IV, IV] @ R)[0, 0])
-        psi = _rpy(R)[2]
+        psi = matrix_to_rpy(R)[2]
         t0, psi0, v0 = self._last
         dt = max((t_ns - t0) * 1e-9, 0.0)
         icfg = self.cfg.ins
@@ -141,7 +141,7 @@ class CoupledRun:
         var_dpsi = icfg.gyro_noise_density_radps_sqrthz ** 2 * dt + var_bz * dt ** 2
         ds = 0.5 * (v0 + v) * dt
         self._last = (t_ns, psi, v)
-        roll, pitch, _ = _rpy(R)
+        roll, pitch, _ = matrix_to_rpy(R)
         return Motion(ds, var_v * dt ** 2, _wrap(psi - psi0), var_dpsi, roll, pitch)
 
     def _fix(self, fix: gnss.Fix, lever_body: np.ndarray) -> None:
@@ -199,17 +199,17 @@ class CoupledRun:
         P = ins.P
         l_imu = self.coupled._l_imu
         p_body = s.p_enu - R @ l_imu
-        pose = np.array([*p_body, _rpy(R)[2]])
+        pose = np.array([*p_body, matrix_to_rpy(R)[2]])
         P4 = np.zeros((4, 4))
         P4[:3, :3] = P[IP, IP]
         P_th_world = R @ P[ITH, ITH] @ R.T
         P4[3, 3] = P_th_world[2, 2]
         P4[:3, 3] = P4[3, :3] = (P[IP, ITH] @ R.T)[:, 2]
-        roll, pitch, _ = _rpy(R)
+        roll, pitch, _ = matrix_to_rpy(R)
         vs.start(t_ns, pose, P4, s.b_gps.copy(), P[IBP, IBP].copy(), roll, pitch)
         self.vslam = vs
         v = float((R.T @ s.v_enu)[0])
-        self._last = (t_ns, _rpy(R)[2], v)
+        self._last = (t_ns, matrix_to_rpy(R)[2], v)
         self.notes.append(f"visual SLAM started at {(t_ns - (self.alone._t_first or t_ns)) * 1e-9:.1f} s "
                           f"({self._info.width}x{self._info.height} camera)")
         return True
@@ -272,7 +272,7 @@ class CoupledRun:
         if not (np.all(np.isfinite(pose)) and np.all(np.isfinite(P4))):
             raise PipelineError(f"gps-slam: the visual SLAM diverged at {t_ns} ns")
         R_ins = ins.state.R_enu_body
-        roll, pitch, _ = _rpy(R_ins)
+        roll, pitch, _ = matrix_to_rpy(R_ins)
         R = rotation_body(float(pose[3]), roll, pitch)  # the V-SLAM's own convention
         P_th = ins.P[ITH, ITH]
         self.fused.append_row({"t_ns": t_ns, "xyz": pose[:3], "quat_xyzw": lie.matrix_to_quat(R),
@@ -297,12 +297,6 @@ def _info_from_intrinsics(fx_fy_cx_cy: tuple[float, float, float, float],
     h, w = image.pixels.shape[:2]
     return r.CameraInfo(image.header, int(h), int(w), "plumb_bob", np.zeros(5), K, np.eye(3),
                         np.hstack([K, np.zeros((3, 1))]))
-
-
-def _rpy(R: np.ndarray) -> tuple[float, float, float]:
-    """ZYX roll, pitch, yaw of ``R = Rz(ψ) Ry(θ) Rx(φ)``."""
-    pitch = math.asin(max(-1.0, min(1.0, -R[2, 0])))
-    return math.atan2(R[2, 1], R[2, 2]), pitch, math.atan2(R[1, 0], R[0, 0])
 
 
 def fused_trajectory(cols: Columns) -> r.Trajectory:

@@ -230,17 +230,17 @@ class GpsSlamRun:
         beyond ``imu_yaw_check_deg`` with the IMU taken as aligned (no transform, nothing
         configured), a ``ConfigError`` saying what to set; with a transform or ``imu_xyz_rpy``
         that says otherwise, ``degraded``."""
-        assert self._imu_yaw is not None
-        res = self._imu_yaw.result
+        assert self._imu_yaw is not None and self.cfg.imu_yaw_check_deg is not None
         if self._imu_tilted:
             return  # its x, y are not the body's horizontal plane: the start check said so
+        res = self._imu_yaw.result
         if res is None:
             self.notes.append("the IMU's yaw against the wheel odometry was not checked: the "
                               "robot never accelerated enough")
             return
         self.notes.append(f"IMU yaw against the wheel odometry: {res.yaw_deg:+.1f}° (agreement "
                           f"{res.agreement:.2f} over {res.seconds:.0f} s of driving)")
-        turned = self._imu_yaw.turned(float(self.cfg.imu_yaw_check_deg or 0.0))
+        turned = self._imu_yaw.turned(float(self.cfg.imu_yaw_check_deg))
         if turned is None:
             return
         body = self.cfg.body_frame
@@ -560,7 +560,7 @@ class GpsSlamRun:
             g_dir = np.mean(f, axis=0)  # at rest the specific force points up the body z axis
             tilt = lie.angle_from_z_deg(g_dir)
             self._imu_tilted = tilt > MAX_START_TILT_DEG
-            if self._imu_assumed_aligned and tilt > MAX_START_TILT_DEG:
+            if self._imu_assumed_aligned and self._imu_tilted:
                 frame = imu[0][1].header.frame_id
                 where = f"the log has no transform {cfg.body_frame} -> {frame}" \
                     if frame and not same_frame(frame, cfg.body_frame) else \

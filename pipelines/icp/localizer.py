@@ -151,9 +151,7 @@ class IcpRunConfig:
             "seed": rules.integer(ge=0, note="NumPy seeds are non-negative"),
             "scan_workers": rules.choice(0, 1),
         })
-        if self.camera_intrinsics is not None and not min(self.camera_intrinsics[:2]) > 0:
-            raise rules.config_error("camera_intrinsics", "fx and fy must be > 0, got "
-                                     f"{list(self.camera_intrinsics)}")
+        rules.check_intrinsics("camera_intrinsics", self.camera_intrinsics)
 
     @classmethod
     def paper(cls) -> IcpRunConfig:

@@ -6,6 +6,7 @@ from dataclasses import dataclass
 
 from pipelines.common.checks import (
     check_fields,
+    check_intrinsics,
     choice,
     config_error,
     integer,
@@ -155,7 +156,5 @@ class VslamConfig:
         if self.camera_extrinsic == "config" and self.camera_xyz_rpy is None:
             raise config_error("vslam.camera_xyz_rpy", "camera_extrinsic=config needs "
                                "camera_xyz_rpy (x, y, z m, roll, pitch, yaw rad)")
-        if self.camera_intrinsics is not None and not min(self.camera_intrinsics[:2]) > 0:
-            raise config_error("vslam.camera_intrinsics", "fx and fy must be > 0, got "
-                               f"{list(self.camera_intrinsics)}")
+        check_intrinsics("vslam.camera_intrinsics", self.camera_intrinsics)
 
