@@ -11,6 +11,12 @@ thread while chunk ``k``'s messages are consumed: zstd and zlib release the GIL,
 640×480 depth log that work leaves the reading thread. One chunk is in flight at a time, so
 memory stays at two chunks.
 
+Nothing here waits on the helper when the iterator is dropped. A generator abandoned inside a
+reference cycle is finalised by the cyclic garbage collector in whichever thread allocates at
+that moment — the helper itself, in the middle of the read the ``finally`` would wait for. So
+each read opens its own file handle, and stopping early only cancels what has not started and
+lets the helper finish its one chunk and end on its own.
+
 It returns ``None`` where that shortcut would not give the library's order (no chunk index, or
 chunks that overlap in time); the caller then uses the library. A damaged chunk raises what
 the library would raise for it (``mcap_read_errors`` in :mod:`formats.logreader`), after the
@@ -62,6 +68,13 @@ def chunks_in_time_order(summary: Any, topics: Iterable[str] | None) -> list[Chu
     return out
 
 
+def _read_chunk_at(path: Path, ci: ChunkIndex, channels: dict[int, Any],
+                   wanted: set[str] | None, validate_crc: bool) -> list[Message]:
+    """:func:`_read_chunk` through a file handle of its own (see the module's note)."""
+    with path.open("rb") as f:
+        return _read_chunk(f, ci, channels, wanted, validate_crc)
+
+
 def _read_chunk(f: io.BufferedReader, ci: ChunkIndex, channels: dict[int, Any],
                 wanted: set[str] | None, validate_crc: bool) -> list[Message]:
     """One chunk's messages of the topics ``wanted`` (all: ``None``), stably sorted by log
@@ -92,20 +105,21 @@ def _iterate(path: Path, summary: Any, chunks: list[ChunkIndex], wanted: set[str
     if not chunks:
         return
     schemas, channels = summary.schemas, summary.channels
-    with path.open("rb") as f, ThreadPoolExecutor(1, thread_name_prefix="mcap-chunks") as pool:
-        def read(k: int) -> Future[list[Message]]:
-            return pool.submit(_read_chunk, f, chunks[k], channels, wanted, validate_crc)
+    pool = ThreadPoolExecutor(1, thread_name_prefix="mcap-chunks")
 
-        pending: Future[list[Message]] | None = read(0)
-        try:
-            for k in range(len(chunks)):
-                assert pending is not None
-                msgs = pending.result()  # a damaged chunk raises here, after the earlier ones
-                pending = read(k + 1) if k + 1 < len(chunks) else None
-                for m in msgs:
-                    channel = channels[m.channel_id]
-                    yield (None if channel.schema_id == 0 else schemas[channel.schema_id],
-                           channel, m)
-        finally:
-            if pending is not None:  # stopped early: let the read in flight finish first
-                pending.cancel() or pending.exception()
+    def read(k: int) -> Future[list[Message]]:
+        return pool.submit(_read_chunk_at, path, chunks[k], channels, wanted, validate_crc)
+
+    pending: Future[list[Message]] | None = read(0)
+    try:
+        for k in range(len(chunks)):
+            assert pending is not None
+            msgs = pending.result()  # a damaged chunk raises here, after the earlier ones
+            pending = read(k + 1) if k + 1 < len(chunks) else None
+            for m in msgs:
+                channel = channels[m.channel_id]
+                yield (None if channel.schema_id == 0 else schemas[channel.schema_id],
+                       channel, m)
+    finally:
+        # never wait here: this may run in the helper thread itself (the module's note)
+        pool.shutdown(wait=False, cancel_futures=True)

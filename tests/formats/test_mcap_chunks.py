@@ -118,7 +118,54 @@ def test_stopping_early_ends_the_helper_thread(tmp_path: Path) -> None:
     helpers = [t for t in set(threading.enumerate()) - before if t.name.startswith("mcap-chunks")]
     assert len(helpers) == 1
     it.close()
+    helpers[0].join(timeout=30)  # it finishes the chunk in flight, unwaited for, and ends
     assert not helpers[0].is_alive()
+
+
+_CLOSED_IN_THE_HELPER = """
+import sys, threading
+from mcap.reader import make_reader
+from formats import mcap_chunks
+path = sys.argv[1]
+from pathlib import Path
+with open(path, "rb") as f:
+    summary = make_reader(f).get_summary()
+read_chunk_at, delivered, closed, calls = mcap_chunks._read_chunk_at, threading.Event(), \\
+    threading.Event(), []
+
+def read_and_close(*args):
+    calls.append(1)
+    if len(calls) == 2:  # chunk 1, read while chunk 0 is consumed
+        delivered.wait()
+        it.close()  # what the GC's finaliser does, in the helper, mid-read
+        closed.set()
+    return read_chunk_at(*args)
+
+mcap_chunks._read_chunk_at = read_and_close
+it = mcap_chunks.messages_in_log_time(Path(path), summary, None)
+next(it)
+delivered.set()
+sys.exit(0 if closed.wait(timeout=20) else 3)
+"""
+
+
+def test_an_iterator_finalised_in_its_own_helper_thread_does_not_wait_on_itself(
+        tmp_path: Path) -> None:
+    """The cyclic GC finalises a generator abandoned in a reference cycle in whatever thread
+    allocates: here, as it once did in the suite, the helper in the middle of the read that
+    the iterator's clean-up would wait for. Closed from there, it must return. (In a child
+    process: the helper of a wrong implementation never ends, and would hold this one.)"""
+    import subprocess
+    import sys
+
+    path = _with_disorder_inside_chunks(tmp_path, CompressionType.ZSTD)
+    root = Path(mcap_chunks.__file__).resolve().parents[1]
+    try:
+        done = subprocess.run([sys.executable, "-c", _CLOSED_IN_THE_HELPER, str(path)],
+                              cwd=root, capture_output=True, text=True, timeout=60)
+    except subprocess.TimeoutExpired:
+        pytest.fail("closing the iterator in its helper thread hung")
+    assert done.returncode == 0, done.stderr
 
 
 def test_without_the_library_s_chunk_parser_the_library_s_merge_is_used(tmp_path: Path,
