@@ -15,7 +15,8 @@ Validation choices (see ``docs/formats.md``):
 - ``PointCloud2`` / ``Image``: declared sizes are checked against the data
   length with integer arithmetic before any array is allocated.
 - Depth: ``16UC1`` millimetres -> metres with 0 -> NaN; ``32FC1`` metres with
-  0, negative and non-finite -> NaN.
+  0, negative and non-finite -> NaN. A ``CompressedImage`` of the ``compressedDepth``
+  transport (PNG or RVL) becomes the same depth image (:mod:`formats.compressed_depth`).
 - Field types are checked, not assumed: a log's own type definitions drive the
   deserialisers, so a damaged definition can hand us a string where a number
   belongs, an array for a scalar, a missing field. The accessors raise
@@ -33,6 +34,7 @@ from typing import Any
 
 import numpy as np
 
+from formats import compressed_depth
 from formats import records as r
 from formats.encode import DEPTH_ENCODINGS, IMAGE_ENCODINGS, POINTFIELD_DTYPES
 from formats.errors import DataError
@@ -494,9 +496,17 @@ def decode_path(msg: Any) -> r.Path:
     return r.Path(header_of(msg), tuple(decode_pose(p) for p in _seq(msg, "poses")))
 
 
-def decode_compressed_msg(msg: Any) -> r.CompressedImage:
-    return r.CompressedImage(header_of(msg), _str(msg, "format"),
-                             bytes(raw_bytes(_f(msg, "data"), "CompressedImage data")))
+def decode_compressed_msg(msg: Any) -> r.CompressedImage | r.DepthImage:
+    """A ``CompressedImage``; one of the ``compressedDepth`` transport is decoded into the
+    :class:`DepthImage` a raw depth image gives (:mod:`formats.compressed_depth`)."""
+    header, fmt = header_of(msg), _str(msg, "format")
+    data = bytes(raw_bytes(_f(msg, "data"), "CompressedImage data"))
+    if compressed_depth.is_compressed_depth(fmt):
+        try:
+            return compressed_depth.decode(header, fmt, data)
+        except compressed_depth.CompressedDepthError as exc:
+            raise DecodeError(str(exc)) from None
+    return r.CompressedImage(header, fmt, data)
 
 
 DECODERS: dict[str, Callable[[Any], object]] = {

@@ -8,13 +8,16 @@ error lists the candidates (``--topic ROLE=/name`` settles it).
 role            accepts                                  tie-break among several candidates
 =============== ======================================== ==================================
 depth_points    PointCloud2                              name contains ``depth``
-depth_image     Image with encoding 16UC1 / 32FC1 (peek) name contains ``depth``
+depth_image     Image with encoding 16UC1 / 32FC1        name contains ``depth``
+                (peek); CompressedImage of the
+                compressedDepth transport (its format,
+                or named ``…/compressedDepth``)
 camera_info     CameraInfo of the depth camera: not in   same namespace as depth_image,
                 the image's namespace nor named only     then name contains ``depth``
                 ``color`` / ``rgb``; without a
                 depth_image, only if named ``depth``
 image           Image (colour/mono encoding, peek),      name contains ``color`` / ``rgb``
-                CompressedImage
+                CompressedImage not of compressedDepth
 image_info      CameraInfo of the image camera: not in   same namespace as image,
                 depth_image's namespace nor named only   then name contains ``color`` /
                 ``depth``; without an image, only if     ``rgb``
@@ -35,6 +38,10 @@ ground_truth    PoseStamped, PoseWithCovarianceStamped,  named like ground truth
 tf              TFMessage not named ``*tf_static``       name is ``/tf``
 tf_static       TFMessage named ``*tf_static``           name is ``/tf_static``
 =============== ======================================== ==================================
+
+Before the name tie-break, a candidate ``<stream>/<transport>`` (``compressed``,
+``compressedDepth``, ``theora``, ``zstd``) gives way to ``<stream>`` itself when that is a
+candidate too: one camera recorded raw and compressed is the raw stream.
 
 A camera's namespace is its topic minus the last component (``/camera/color/image_raw``
 -> ``/camera/color``; a compressed transport suffix is dropped first, so
@@ -104,8 +111,10 @@ class Role:
 
 def _is_depth(log: _Log, topic: str, msgtype: str) -> bool:
     rec = log.peek(topic)
-    if isinstance(rec, r.DepthImage):
+    if isinstance(rec, r.DepthImage):  # also a compressedDepth CompressedImage, decoded
         return True
+    if msgtype == COMPRESSED:  # undecodable first message: by the transport's topic name
+        return rec is None and topic.lower().endswith("/compresseddepth")
     return rec is None and "depth" in topic.lower()
 
 
@@ -118,10 +127,12 @@ def _is_wheel(log: _Log, topic: str, msgtype: str) -> bool:
 
 ROLES: dict[str, Role] = {role.name: role for role in (
     Role("depth_points", (PC2,), _has("depth")),
-    Role("depth_image", (IMAGE,), _has("depth"), _is_depth),
+    Role("depth_image", (IMAGE, COMPRESSED), _has("depth"), _is_depth),
     Role("camera_info", (INFO,), _has("depth")),
     Role("image", (IMAGE, COMPRESSED), _has("color", "rgb"),
-         lambda log, t, mt: mt == COMPRESSED or not _is_depth(log, t, mt)),
+         lambda log, t, mt: (not _is_depth(log, t, mt)) if mt == IMAGE
+         else not (isinstance(log.peek(t), r.DepthImage)
+                   or t.lower().endswith("/compresseddepth"))),
     Role("image_info", (INFO,), _has("color", "rgb")),
     Role("odom", (ODOM,), _has("odom"), lambda log, t, mt: not gt_named(t)),
     Role("twist", ("geometry_msgs/msg/TwistStamped",), _has("vel", "twist")),
@@ -148,6 +159,15 @@ class Assignment:
     topic: str | None
     candidates: tuple[str, ...]
     note: str = ""
+
+
+def _without_transports(cands: tuple[str, ...]) -> tuple[str, ...]:
+    """``cands`` less every ``<stream>/<transport>`` whose ``<stream>`` is a candidate too: a
+    recorder that kept ``image_raw`` and ``image_raw/compressed`` holds one camera, and the
+    raw stream is lossless and needs no decompression."""
+    present = set(cands)
+    return tuple(t for t in cands if not (t.rpartition("/")[2].lower() in _TRANSPORTS
+                                          and t.rpartition("/")[0] in present))
 
 
 def _namespace(topic: str) -> str:
@@ -230,7 +250,11 @@ def assign(log: _Log, role_name: str, overrides: Mapping[str, str],
     if len(cands) <= 1:
         return Assignment(role_name, cands[0] if cands else None, cands,
                           "" if cands else f"no topic of type {' or '.join(role.msgtypes)}")
-    preferred = [t for t in cands if role.prefer(t)]
+    raw = _without_transports(cands)
+    if len(raw) == 1:
+        return Assignment(role_name, raw[0], cands,
+                          f"the raw stream {raw[0]}, not its transports")
+    preferred = [t for t in raw if role.prefer(t)]
     if len(preferred) == 1:
         return Assignment(role_name, preferred[0], cands,
                           f"picked among {len(cands)} candidates by name")

@@ -437,8 +437,10 @@ class IcpRun:
         ``--skip-bad``), before it is held or queued: the record to use (a wheel sample's
         (left, right) positions), ``None`` for one that cannot be used."""
         if role == "depth_image" and not isinstance(record, r.DepthImage):
-            raise DataError(f"icp: the depth_image topic holds {getattr(record, 'encoding', '?')} "
-                            "images, not 16UC1/32FC1 depth (choose it with --topic depth_image=)")
+            what = (f"{record.format!r} compressed" if isinstance(record, r.CompressedImage)
+                    else getattr(record, "encoding", "?"))
+            raise DataError(f"icp: the depth_image topic holds {what} images, not 16UC1/32FC1 "
+                            "depth nor compressedDepth (choose it with --topic depth_image=)")
         if role == "depth_points":
             missing = [k for k in "xyz" if k not in record.fields]
             if missing:

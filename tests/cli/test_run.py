@@ -302,6 +302,33 @@ def test_same_result_in_every_container(short_sim, short_dir: Path, short_iekf: 
         assert (out / f).read_bytes() == (short_iekf / f).read_bytes(), f
 
 
+def test_compressed_depth_gives_the_raw_depth_s_result(short_sim, short_dir: Path,
+                                                     short_iekf: Path) -> None:
+    """The depth recorded through image_transport's compressedDepth (PNG and RVL frames
+    alternating, as a real bag has one or the other) instead of raw: 16UC1 is lossless, so
+    the run is the raw run to the byte."""
+    from formats import compressed_depth
+
+    k = 0
+
+    def transported(msgs: Iterable[Message]) -> Iterable[Message]:
+        nonlocal k
+        for topic, t_ns, rec in msgs:
+            if topic == "/camera/depth/image_raw":
+                topic, rec = f"{topic}/compressedDepth", compressed_depth.encode(
+                    rec, ("png", "rvl")[k % 2])
+                k += 1
+            yield topic, t_ns, rec
+
+    log = write_log(short_dir / "short_compressed_depth.mcap", transported(short_sim[0]))
+    assert k > 10
+    out = short_dir / "out_compressed_depth"
+    m = run_ok(log, out, "--filter", "iekf", "--no-plots", "--map", short_dir / "map.ply")
+    assert m["roles"]["depth_image"] == "/camera/depth/image_raw/compressedDepth"
+    for f in ("trajectory_iekf.tum", "covariance_iekf.npz", "icp_diagnostics.csv"):
+        assert (out / f).read_bytes() == (short_iekf / f).read_bytes(), f
+
+
 def test_filter_iekf_writes_only_iekf_files(short_iekf: Path) -> None:
     m = json.loads((short_iekf / "manifest.json").read_text())
     assert m["filters"] == ["iekf"]
