@@ -220,7 +220,7 @@ def detect_format(path: Path) -> LogFormat:
     if path.is_dir():
         if (path / "metadata.yaml").is_file():
             return "ros2"
-        raise UsageError(f"{path}: a folder without metadata.yaml is not a ROS 2 bag")
+        raise UsageError(_not_a_bag_folder(path))
     with path.open("rb") as f:
         head = f.read(16)
     if head.startswith(MCAP_MAGIC):
@@ -230,6 +230,24 @@ def detect_format(path: Path) -> LogFormat:
     if head.startswith(SQLITE_MAGIC):
         raise UsageError(f"{path}: a ROS 2 sqlite3 storage file; open its bag folder instead")
     raise UsageError(f"{path}: unknown log format (expected MCAP, ROS 1 bag or ROS 2 bag folder)")
+
+
+def _not_a_bag_folder(path: Path) -> str:
+    """Why a folder is not read, with what to do when it is a ROS 2 bag that lost its
+    metadata.yaml (``ros2 bag record`` writes it when the recording ends cleanly)."""
+    mcaps = sorted(p.name for p in path.glob("*.mcap"))
+    db3 = sorted(p.name for p in path.glob("*.db3"))
+    if mcaps:
+        which = (f"pass its storage file {path / mcaps[0]} instead (MCAP describes itself)"
+                 if len(mcaps) == 1 else f"pass one of its {len(mcaps)} storage files "
+                 f"({', '.join(mcaps[:3])}{', …' if len(mcaps) > 3 else ''}) instead, or rebuild "
+                 f"metadata.yaml with `ros2 bag reindex {path} -s mcap`")
+        return (f"{path}: a ROS 2 bag folder without metadata.yaml (a recording that did not "
+                f"end cleanly?): {which}")
+    if db3:
+        return (f"{path}: a ROS 2 bag folder without metadata.yaml (a recording that did not "
+                f"end cleanly?): rebuild it with `ros2 bag reindex {path}`")
+    return f"{path}: a folder without metadata.yaml is not a ROS 2 bag"
 
 
 # --- backends --------------------------------------------------------------------------------
@@ -368,7 +386,10 @@ class _RosbagsBackend:
             self._reader = AnyReader([path])
             self._reader.open()
         except ROSBAGS_READ_ERRORS as err:
-            raise LogFormatError(path, f"unreadable {_kind(fmt)}: {_describe(err)}") from err
+            hint = (f" (a recording that did not end cleanly: `rosbag reindex {path}` rebuilds "
+                    "its index)") if fmt == "ros1" and "not indexed" in str(err) else ""
+            raise LogFormatError(path, f"unreadable {_kind(fmt)}: {_describe(err)}{hint}") \
+                from err
         # an sqlite3 storage file cut short still opens and lists its topics: its header's page
         # count tells (reading stops with an error where the pages end)
         self.cut_short: str | None = _sqlite_cut_short(path) if fmt == "ros2" else None

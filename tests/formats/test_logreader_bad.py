@@ -48,6 +48,36 @@ def test_unknown_format_text_file(tmp_path):
         open_log(tmp_path / "folder")
 
 
+@pytest.mark.parametrize("storage", ["mcap", "sqlite3"])
+def test_a_ros2_bag_that_lost_its_metadata_says_what_to_do(tmp_path, storage):
+    """``ros2 bag record`` writes metadata.yaml when the recording ends cleanly; a killed one
+    leaves the storage files alone. MCAP storage describes itself: the file is named, and
+    read as it stands; sqlite3 needs ``ros2 bag reindex``."""
+    bag = _poses(tmp_path / "b", "ros2", n=5, ros2_storage=storage)
+    (bag / "metadata.yaml").unlink()
+    with pytest.raises(UsageError) as exc:
+        open_log(bag)
+    msg = str(exc.value)
+    assert "without metadata.yaml" in msg and "did not end cleanly" in msg
+    if storage == "mcap":
+        (inner,) = bag.glob("*.mcap")
+        assert f"pass its storage file {inner}" in msg
+        got, _ = _read_all(inner)
+        assert [m.record.position[0] for m in got] == [0.0, 1.0, 2.0, 3.0, 4.0]
+    else:
+        assert f"`ros2 bag reindex {bag}`" in msg
+
+
+def test_an_unindexed_ros1_bag_names_the_reindex_command(tmp_path):
+    p = _poses(tmp_path / "t.bag", "ros1", n=5)
+    data = bytearray(p.read_bytes())
+    at = data.find(b"index_pos=") + len(b"index_pos=")
+    data[at:at + 8] = bytes(8)  # what a recording killed before it wrote its index leaves
+    p.write_bytes(bytes(data))
+    with pytest.raises(LogFormatError, match=re.escape(f"`rosbag reindex {p}`")):
+        _read_all(p)
+
+
 @pytest.mark.parametrize("fmt,name,kw", [
     ("mcap", "t.mcap", {}), ("ros1", "t.bag", {}),
     ("ros2", "t2", {"ros2_storage": "mcap"}), ("ros2", "t2", {"ros2_storage": "sqlite3"})])
