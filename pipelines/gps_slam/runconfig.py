@@ -64,6 +64,13 @@ class GpsSlamRunConfig:
             with the missing link named) or ``config`` (``imu_xyz_rpy`` whatever the log holds).
         imu_xyz_rpy: ``T_body_imu`` as x, y, z (m) and roll, pitch, yaw (rad, ZYX), for an IMU
             mounted rotated against the body in a log without its transform.
+        imu_accel_unit: the unit of the IMU's ``linear_acceleration``: ``mps2`` (REP 145,
+            gravity included), ``g`` (a driver that reports in g; multiplied by 9.80665), or
+            ``auto`` (the default): the mean specific force over the start's alignment window
+            tells, ≈ 9.8 m/s² at rest or driving slowly: within 20 % of 1 it is taken as g,
+            with a note, within 20 % of local gravity as m/s²; anything else (below 2: a
+            gravity-free "free acceleration" topic) stops the run with exit 2 naming this key
+            and ``--topic imu=``. An explicit unit is not checked.
         imu_yaw_check_deg: an IMU turned about z is not seen by gravity: its horizontal
             specific force is compared with the wheel odometry's acceleration over the first
             20 s of driving (:mod:`pipelines.gps_slam.imu_check`), the angle between them is a
@@ -91,6 +98,7 @@ class GpsSlamRunConfig:
     body_frame: str = "base_link"
     imu_extrinsic: str = "auto"
     imu_xyz_rpy: tuple[float, float, float, float, float, float] | None = None
+    imu_accel_unit: str = "auto"
     imu_yaw_check_deg: float | None = 20.0
     output_rate_hz: float = 10.0
     initial_yaw_deg: float | None = None
@@ -111,6 +119,7 @@ class GpsSlamRunConfig:
             "body_frame": Rule("text"),
             "imu_extrinsic": choice("auto", "tf", "config"),
             "imu_xyz_rpy": optional(vector(6)),
+            "imu_accel_unit": choice("auto", "mps2", "g"),
             "imu_yaw_check_deg": optional(number(gt=0, le=180)),
             "output_rate_hz": number(gt=0, le=1000),
             "initial_yaw_deg": optional(number(ge=-360, le=360)),

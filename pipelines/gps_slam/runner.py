@@ -77,6 +77,8 @@ FIX_COLUMNS: dict[str, tuple[tuple[int, ...], type]] = {
 UNKNOWN_ROTATION_VAR = math.pi ** 2  # a fix says nothing about the attitude: 1σ = 180°
 MAX_SPECIFIC_FORCE_MPS2 = 400.0  # about 40 g: beyond any IMU's range
 MAX_START_TILT_DEG = 30.0  # a wheeled robot starts near level: more is a rotated, untransformed IMU
+STANDARD_GRAVITY_MPS2 = 9.80665  # 1 g (the unit of an IMU driver that reports in g)
+ACCEL_UNIT_TOLERANCE = 0.2  # imu_accel_unit=auto: |f| at the start within 20 % of 1 g or of 1
 # gnss=none: the start defines the frame, so its position (and an assumed heading) are exact; a
 # tiny variance (1 mm², 1 mrad²) keeps the NEES defined
 NO_GPS_START_VAR_M2 = 1e-6
@@ -172,6 +174,8 @@ class GpsSlamRun:
         self.degraded: list[str] = []  # why the result should not be trusted as it is
         self._imu_assumed_aligned = False  # no TF for the IMU's frame: identity taken
         self._imu_tilted = False  # its gravity off its z axis at the start (flagged there)
+        # linear_acceleration × this is m/s² (imu_accel_unit; auto: decided at the start)
+        self._accel_scale = STANDARD_GRAVITY_MPS2 if cfg.imu_accel_unit == "g" else 1.0
         self.track = Columns(TRACK_COLUMNS, rows)
         self.fixes = Columns(FIX_COLUMNS, rows)
         self.dropped = Columns(FIX_COLUMNS, rows)
@@ -545,9 +549,14 @@ class GpsSlamRun:
                and t <= t0_ns + int(cfg.ins.align_window_s * 1e9)]
         roll = pitch = 0.0
         b_g = np.zeros(3)
+        lat, _, alt = self.origin if self.origin is not None else (lat_alt[0], 0.0, lat_alt[1])
+        gravity = float(normal_gravity_ms2(lat, alt))
         if imu:
             R_bi = self._imu_extrinsic(imu[0][1].header.frame_id)
             f = np.array([R_bi @ np.asarray(rec.linear_acceleration) for _, rec in imu])
+            if cfg.imu_accel_unit == "auto":
+                self._accel_scale = self._accel_unit(f, gravity)
+            f = self._accel_scale * f
             w = np.array([R_bi @ np.asarray(rec.angular_velocity) for _, rec in imu])
             roll, pitch, b_g = align_stationary(f, w)
             # a robot that is already turning in the window would leave its turn rate in the
@@ -578,10 +587,29 @@ class GpsSlamRun:
                          b_gps=np.zeros(3))
         if clock is not None:
             state.b_clk, state.d_clk = clock
-        lat, _, alt = self.origin if self.origin is not None else (lat_alt[0], 0.0, lat_alt[1])
         self.ins = ErrorStateIns(cfg.ins, state, P0, clock=clock is not None,
-                                 gravity_ms2=float(normal_gravity_ms2(lat, alt)))
+                                 gravity_ms2=gravity)
         self._next_out_ns = t0_ns
+
+    def _accel_unit(self, f: np.ndarray, gravity_ms2: float) -> float:
+        """``imu_accel_unit = auto``: the scale that makes the start window's specific force
+        ``f`` (N, 3) m/s². At rest, or driving as a wheeled robot does, its mean magnitude is
+        gravity's (REP 145: gravity included); a driver that reports in g gives about 1, a
+        gravity-free "free acceleration" topic about 0."""
+        mag = float(np.mean(np.linalg.norm(f, axis=1)))
+        if abs(mag - 1.0) <= ACCEL_UNIT_TOLERANCE:
+            self.notes.append(f"the IMU's specific force at the start is {mag:.3g}: taken as g "
+                              f"(×{STANDARD_GRAVITY_MPS2} m/s²; imu_accel_unit=g says so, "
+                              "mps2 refuses it)")
+            return STANDARD_GRAVITY_MPS2
+        if abs(mag - gravity_ms2) <= ACCEL_UNIT_TOLERANCE * gravity_ms2:
+            return 1.0
+        what = ("no gravity in it: a gravity-free (free-acceleration) topic? choose the IMU's "
+                "own topic with --topic imu=/name, or set use_imu=false") if mag < 2.0 else \
+            "neither m/s² nor g: set imu_accel_unit=mps2 or g if it is one of them"
+        raise ConfigError(f"gps-slam: the IMU's specific force at the start is {mag:.3g} "
+                          f"(gravity {gravity_ms2:.3f} m/s², REP 145), {what} "
+                          "(imu_accel_unit=auto)")
 
     def _finish_start(self, items: list, k0: int) -> None:
         self._record()
@@ -661,7 +689,8 @@ class GpsSlamRun:
         if role == "imu":
             R_bi = self._imu_extrinsic(record.header.frame_id)
             w = R_bi @ np.asarray(record.angular_velocity, dtype=np.float64)
-            f = R_bi @ np.asarray(record.linear_acceleration, dtype=np.float64)
+            f = self._accel_scale * (R_bi @ np.asarray(record.linear_acceleration,
+                                                       dtype=np.float64))
             if self._imu_last is None:
                 self._imu_last = (w, f)
             self._advance(t_ns)

@@ -389,3 +389,36 @@ def test_a_wheel_that_counts_backwards_stops_the_run_and_wheel_signs_reads_it(
     run_ok(log, tmp_path / "ok", "--no-plots", "--set", "wheel_signs=[1, -1]")
     np.testing.assert_array_equal(read_tum(tmp_path / "ok" / "trajectory_ekfi.tum").xyz,
                                   read_tum(run / "trajectory_ekfi.tum").xyz)
+
+
+def _accelerations(sim, f) -> list[tuple[str, int, Any]]:
+    return [(topic, t, dataclasses.replace(rec, linear_acceleration=f(rec)))
+            if topic == "/imu/data" else (topic, t, rec) for topic, t, rec in sim]
+
+
+def test_an_imu_that_reports_in_g_is_read_as_g_and_a_gravity_free_one_is_refused(
+        sim, run: Path, tmp_path: Path) -> None:
+    """A driver that reports linear_acceleration in g (|f| ≈ 1 at rest) is taken as g with a
+    note, and the run is the plain one; a gravity-free topic stops the run naming the key;
+    an explicit unit is taken as said."""
+    in_g = write(tmp_path / "g.mcap", _accelerations(
+        sim, lambda rec: np.asarray(rec.linear_acceleration) / 9.80665))
+    m = run_ok(in_g, tmp_path / "g", "--no-plots")
+    assert any("taken as g" in n for n in m["notes"])
+    np.testing.assert_allclose(read_tum(tmp_path / "g" / "trajectory_ekfi.tum").xyz,
+                               read_tum(run / "trajectory_ekfi.tum").xyz, atol=1e-6)
+    plain = json.loads((run / "manifest.json").read_text())
+    assert not any("taken as g" in n for n in plain["notes"])
+
+    free = write(tmp_path / "free.mcap", _accelerations(
+        sim, lambda rec: np.asarray(rec.linear_acceleration) - np.array([0.0, 0.0, 9.81])))
+    res = scanloc("run", free, "--pipeline", "gps-slam", "--origin", ORIGIN, "--no-plots",
+                  "--out", tmp_path / "bad")
+    assert res.exit_code == 2, res.output
+    assert len(res.output.strip().splitlines()) == 1
+    assert "no gravity in it" in res.output and "imu_accel_unit" in res.output
+    assert "--topic imu=" in res.output and not (tmp_path / "bad").exists()
+    m = run_ok(in_g, tmp_path / "said", "--no-plots", "--set", "imu_accel_unit=g")
+    assert not any("taken as g" in n for n in m["notes"])  # said, not guessed
+    np.testing.assert_array_equal(read_tum(tmp_path / "said" / "trajectory_ekfi.tum").xyz,
+                                  read_tum(tmp_path / "g" / "trajectory_ekfi.tum").xyz)
