@@ -244,6 +244,34 @@ def test_fixed_180_degree_scanner_finds_the_four_walls_of_a_room():
     assert len(conf) <= 6
 
 
+
+@pytest.mark.parametrize("first_beam", [-math.pi, 0.0])
+@pytest.mark.parametrize("omega", [0.0, 1.0])
+def test_a_360_degree_scanner_tracks_each_wall_once_across_the_seam(first_beam, omega):
+    """720 beams over the full circle (an RPLidar-class scanner at 10 Hz), still and turning in
+    place: the scan's first and last beams meet on a wall (behind the robot from −π, ahead
+    from 0), which must stay one feature, not be cut in two at the seam or started again."""
+    room = np.array([[[-2.0, -3.5], [7.0, -3.5]], [[7.0, -3.5], [7.0, 2.5]],
+                     [[7.0, 2.5], [-2.0, 2.5]], [[-2.0, 2.5], [-2.0, -3.5]]])
+    beams = first_beam + np.arange(720) * (2 * math.pi / 720)
+    geom = SensorGeometry.from_planar_mount((0.15, 0.0))
+    sim = ScanSimulator(room, beams, 1 / 10 / 720, 1 / 10, geometry=geom, sigma_m=0.015,
+                        range_max_m=12.0, omega_radps=omega, seed=5)
+    tr = LineTracker(LinesConfig(range_sigma="fixed", sigma_fixed_m=0.015), geom)
+    for k in range(60):
+        rep = tr.step(sim.scan(k)[0], k, k / 10)
+        if k < 10:
+            continue
+        per_wall = [0, 0, 0, 0]
+        for i in np.flatnonzero(rep.state == "confirmed"):
+            d = [abs(rep.rho[i] - r) + 5 * abs(wrap_angle(rep.phi[i] - p))
+                 for r, p in sim.truth_at_scan_end(k)]
+            j = int(np.argmin(d))
+            assert d[j] < 0.05, (k, rep.rho[i], rep.phi[i])
+            per_wall[j] += 1
+        assert per_wall == [1, 1, 1, 1], (k, per_wall)
+
+
 # --- samples, σ models, config ----------------------------------------------------------------
 
 def test_invalid_samples_are_skipped_and_counted():
