@@ -327,7 +327,8 @@ class IcpLocalizer:
         self._primary_noise: IcpCovariance | None = None  # the primary filter's last measurement
         self.counts = {"scans": 0, "scans_used": 0, "scans_degenerate": 0, "scans_too_few_pairs": 0,
                        "map_versions": 0 if prior_map is None else 1, "odometry_steps": 0,
-                       "updates_gated": 0, "gyro_samples_not_used": 0}
+                       "updates_gated": 0, "gyro_samples_not_used": 0,
+                       "gyro_samples_zero": 0}
 
     # --- time propagation -----------------------------------------------------------------
     def _cv_psd(self, dt_s: float = 0.1) -> np.ndarray:

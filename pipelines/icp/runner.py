@@ -163,6 +163,9 @@ class IcpRun:
         self.degraded: list[str] = []  # why the result should not be trusted as it is
         # the IMU's mount in body_frame (None until its first sample; False: its gyro is unused)
         self._R_body_imu: np.ndarray | bool | None = None
+        # no gyro reads exactly 0 on every axis for long: until a sample that does not, the
+        # topic may be an accelerometer-only stream, and its zeros do not replace the odometry
+        self._gyro_live = False
         self.roles_read = tuple(
             k for k in roles if k in (*SCAN_ROLES, "camera_info", "ground_truth")
             or k == self.odometry_source or (k == "imu" and cfg.use_imu_gyro))
@@ -311,6 +314,11 @@ class IcpRun:
             return True
         if role == "imu":
             omega = self._gyro_in_body(record)
+            if omega is not None and not self._gyro_live:
+                self._gyro_live = bool(np.any(omega != 0.0))
+                if not self._gyro_live:
+                    loc.counts["gyro_samples_zero"] += 1  # the odometry's rate stays
+                    return True
             if omega is None:
                 loc.counts["gyro_samples_not_used"] += 1
             else:
@@ -481,6 +489,11 @@ class IcpRun:
             raise PipelineError("icp: the log held no depth scans or odometry to localize with")
         counts = dict(self.localizer.counts)
         self._odom_twist.report(counts, self.notes)
+        if counts.get("gyro_samples_zero") and not self._gyro_live:
+            self.notes.append(f"the IMU's angular_velocity is exactly 0 in all its "
+                              f"{counts['gyro_samples_zero']} samples (an accelerometer-only "
+                              "topic? choose the gyro's with --topic imu=): the odometry's turn "
+                              "rate was used")
         if self._hold.dropped:
             counts["inputs_before_start"] = self._hold.dropped
             self.notes.append(f"{self._hold.dropped} inputs before the first ground-truth pose "

@@ -662,6 +662,35 @@ def test_imu_gyro_replaces_the_odometry_yaw_rate(short_sim, short_dir: Path, tmp
     np.testing.assert_array_equal(traj["off"], traj["none"])  # use_imu_gyro=false ignores it
 
 
+def test_an_imu_whose_gyro_reads_zero_keeps_the_odometry_rate(short_sim, short_dir: Path,
+                                                              tmp_path: Path) -> None:
+    """An accelerometer-only Imu topic (a RealSense ``accel/sample`` chosen for the imu role):
+    its angular_velocity is exactly 0 in every sample. Its zeros must not replace the odometry's
+    turn rate: the run equals the one without an IMU, with a note. A gyro that reads 0 only at
+    first (still, a driver's deadband) is used from its first non-zero sample on."""
+    from formats import records as r
+
+    base = [m for m in short_sim[0] if m[0] != "/wheel_encoders"]
+    gyro = _gyro_messages(short_sim[0])
+    zeros = [(topic, t, r.Imu(rec.header, rec.quat_xyzw, rec.orientation_cov, np.zeros(3),
+                              rec.angular_velocity_cov, rec.linear_acceleration,
+                              rec.linear_acceleration_cov)) for topic, t, rec in gyro]
+    late = zeros[:10] + gyro[10:]  # still at first, then turning
+    args = ("--filter", "iekf", "--no-plots", "--map", short_dir / "map.ply")
+    logs = {"zeros": zeros, "none": [], "late": late, "gyro": gyro}
+    m = {k: run_ok(write_log(tmp_path / f"{k}.mcap", sorted(base + imu, key=lambda x: x[1])),
+                   tmp_path / k, *args) for k, imu in logs.items()}
+    xyz = {k: read_tum(tmp_path / k / "trajectory_iekf.tum").xyz for k in logs}
+    np.testing.assert_array_equal(xyz["zeros"], xyz["none"])
+    assert m["zeros"]["counts"]["gyro_samples_zero"] == len(zeros)
+    assert any("exactly 0 in all its" in n and "--topic imu=" in n for n in m["zeros"]["notes"])
+    first = next(k for k, (_, _, rec) in enumerate(late) if np.any(rec.angular_velocity != 0))
+    assert first >= 10 and m["late"]["counts"]["gyro_samples_zero"] == first < len(late)
+    assert not any("exactly 0" in n for n in m["late"]["notes"])
+    assert np.abs(xyz["late"] - xyz["none"]).max() > 1e-5  # its gyro was used
+    assert np.abs(xyz["late"] - xyz["gyro"]).max() < 0.01
+
+
 def test_an_imu_mounted_rotated_is_read_through_tf_or_left_out(short_sim, short_dir: Path,
                                                               tmp_path: Path) -> None:
     """An IMU upside down in ``imu_link``: through its TF (or ``imu_xyz_rpy``) the run equals the
