@@ -1,7 +1,8 @@
 """The RVL decoder's loop (:mod:`formats.compressed_depth`), compiled by numba (``cache=True``).
 
 RVL is sequential — each run's length says where the next number is — so it is one pass over
-the stream's 4-bit groups; in Python that is ~0.2 s for a 640×480 frame, compiled ~1 ms.
+the stream's 4-bit groups; for a 640×480 frame of random depths that is 0.35 s in Python and
+4 ms compiled.
 """
 
 from __future__ import annotations
