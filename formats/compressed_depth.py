@@ -35,6 +35,7 @@ import struct
 import numpy as np
 
 from formats import records as r
+from formats.depth_units import metres_from_millimetres, nan_where_no_depth
 from formats.errors import DataError
 
 HEADER = struct.Struct("<iff")
@@ -88,16 +89,15 @@ def decode(header: r.Header, fmt: str, data: bytes) -> r.DepthImage:
         quant, body = (a, b), memoryview(data)[HEADER.size:]
     q = _png16(body, fmt) if codec == "png" else rvl_decode_image(body, fmt)
     if encoding == "16UC1":
-        depth = q.astype(np.float32) / np.float32(1000.0)
-        depth[q == 0] = np.nan
+        depth = metres_from_millimetres(q)
     else:
         if quant is None:
             raise CompressedDepthError(f"compressedDepth {fmt!r}: 32FC1 without the header "
                                        "that holds its quantisation")
         a, b = np.float32(quant[0]), np.float32(quant[1])
         with np.errstate(divide="ignore", invalid="ignore"):
-            depth = a / (q.astype(np.float32) - b)
-        depth[(q == 0) | ~np.isfinite(depth) | (depth <= 0)] = np.nan
+            depth = nan_where_no_depth(a / (q.astype(np.float32) - b))
+        depth[q == 0] = np.nan  # no return (A / −B would read as depth_max)
     return r.DepthImage(header, encoding, depth)
 
 
@@ -198,7 +198,7 @@ def encode(depth: r.DepthImage, codec: str = "png", depth_max_m: float = 10.0,
     z = depth.depth_m
     valid = np.isfinite(z) & (z > 0)
     if depth.encoding == "16UC1":
-        q = np.where(valid, np.rint(np.where(valid, z, 0) * 1000.0), 0).astype(np.uint16)
+        q = np.rint(np.where(valid, z, 0.0) * 1000.0).astype(np.uint16)  # 0: no return
         a = b = 0.0
     elif depth.encoding == "32FC1":
         a = depth_quantization * (depth_quantization + 1.0)

@@ -27,7 +27,6 @@ Validation choices (see ``docs/formats.md``):
 from __future__ import annotations
 
 import array
-import functools
 import math
 from collections.abc import Callable
 from typing import Any
@@ -36,6 +35,7 @@ import numpy as np
 
 from formats import compressed_depth
 from formats import records as r
+from formats.depth_units import metres_from_millimetres, nan_where_no_depth
 from formats.encode import DEPTH_ENCODINGS, IMAGE_ENCODINGS, POINTFIELD_DTYPES
 from formats.errors import DataError
 
@@ -283,17 +283,6 @@ def _pixels(msg: Any, copy: bool = True) -> tuple[str, np.ndarray]:
     return encoding, px.astype(dt.newbyteorder("="), copy=copy)
 
 
-@functools.cache
-def _millimetres_to_metres() -> np.ndarray:
-    """``float32(v) / 1000`` for every 16-bit ``v`` (65 536 entries, 256 kB), NaN for 0: a
-    16UC1 depth image's metres by one table lookup per pixel (half the time of dividing and
-    masking, the same values)."""
-    lut = np.arange(65536, dtype=np.float32) / np.float32(1000.0)
-    lut[0] = np.nan
-    lut.flags.writeable = False
-    return lut
-
-
 def decode_image(msg: Any) -> r.Image | r.DepthImage:
     """``sensor_msgs/Image`` -> :class:`DepthImage` (16UC1, 32FC1) or :class:`Image`."""
     encoding = _str(msg, "encoding")
@@ -302,10 +291,9 @@ def decode_image(msg: Any) -> r.Image | r.DepthImage:
     if not depth_px:
         return r.Image(header_of(msg), encoding, px)
     if encoding == "16UC1":  # millimetres, 0 = no return: a table of every value's metres
-        depth = np.take(_millimetres_to_metres(), px)
-    else:
-        depth = px.astype(np.float32)  # a copy: the message's bytes are read-only
-        depth[~(np.isfinite(depth) & (depth > 0))] = np.nan
+        depth = metres_from_millimetres(px)
+    else:  # a copy: the message's bytes are read-only
+        depth = nan_where_no_depth(px.astype(np.float32))
     return r.DepthImage(header_of(msg), encoding, depth)
 
 

@@ -130,9 +130,7 @@ ROLES: dict[str, Role] = {role.name: role for role in (
     Role("depth_image", (IMAGE, COMPRESSED), _has("depth"), _is_depth),
     Role("camera_info", (INFO,), _has("depth")),
     Role("image", (IMAGE, COMPRESSED), _has("color", "rgb"),
-         lambda log, t, mt: (not _is_depth(log, t, mt)) if mt == IMAGE
-         else not (isinstance(log.peek(t), r.DepthImage)
-                   or t.lower().endswith("/compresseddepth"))),
+         lambda log, t, mt: not _is_depth(log, t, mt)),
     Role("image_info", (INFO,), _has("color", "rgb")),
     Role("odom", (ODOM,), _has("odom"), lambda log, t, mt: not gt_named(t)),
     Role("twist", ("geometry_msgs/msg/TwistStamped",), _has("vel", "twist")),
@@ -161,13 +159,18 @@ class Assignment:
     note: str = ""
 
 
+def _transport_stream(topic: str) -> str | None:
+    """``<stream>`` of a ``<stream>/<transport>`` topic (``…/image_raw/compressed``), else None."""
+    head, _, last = topic.rpartition("/")
+    return head if head and last.lower() in _TRANSPORTS else None
+
+
 def _without_transports(cands: tuple[str, ...]) -> tuple[str, ...]:
     """``cands`` less every ``<stream>/<transport>`` whose ``<stream>`` is a candidate too: a
     recorder that kept ``image_raw`` and ``image_raw/compressed`` holds one camera, and the
     raw stream is lossless and needs no decompression."""
     present = set(cands)
-    return tuple(t for t in cands if not (t.rpartition("/")[2].lower() in _TRANSPORTS
-                                          and t.rpartition("/")[0] in present))
+    return tuple(t for t in cands if _transport_stream(t) not in present)
 
 
 def _namespace(topic: str) -> str:
@@ -176,10 +179,7 @@ def _namespace(topic: str) -> str:
 
 def camera_namespace(topic: str) -> str:
     """Namespace of an image topic: without a transport suffix, then its last component."""
-    head, _, last = topic.rpartition("/")
-    if head and last.lower() in _TRANSPORTS:
-        topic = head
-    return _namespace(topic)
+    return _namespace(_transport_stream(topic) or topic)
 
 
 _CAMERA_WORDS = {"depth_image": ("depth",), "image": ("color", "rgb")}
