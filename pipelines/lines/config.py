@@ -43,6 +43,7 @@ LINES_RULES: dict[str, Rule] = {
     "sigma_fixed_m": number(gt=0, note=_SIGMA_NOTE),
     "sigma_quadratic": Rule("vector", size=3),
     "sigma_min_m": number(gt=0, note="a floor that keeps every range variance positive"),
+    "span_truncation": Rule("bool"),
     "v_noise_density_mps_sqrthz": number(ge=0),
     "omega_noise_density_radps_sqrthz": number(ge=0),
     "grow_test_samples": integer(ge=2, note="the test needs two samples past the end point"),
@@ -127,6 +128,15 @@ class LinesConfig:
             (0, 0, 1.25e-3): the triangulation law σ₁ r² that the repeatability of Table A.1
             follows up to 1 m (3σ = 0.1 cm at 0.5 m, 0.4 cm at 1 m).
         sigma_min_m: floor on every σ_r.
+        span_truncation: not in the paper. A range drawn outside the scan's [range_min,
+            range_max] is not reported (REP 117), so near the span's ends the reported samples
+            read short (long) on average: with ``True`` each sample's predicted range and
+            variance are those of its Gaussian truncated to the span (docs/lines.md, "Range
+            span"); ``False`` takes every sample as untruncated, as the paper does. It changes
+            nothing where both ends are more than 8 σ_r away (a SICK's or Hokuyo's 2 cm
+            against metres of span). On the ``laser-lines`` sample log, whose σ_r grows to
+            9 cm at the 2.5 m end, the far samples of the wall beside the path read 0.24 σ
+            short, which had tilted the feature started there by 3 σ. True.
         v_noise_density_mps_sqrthz: N_V, density of the white error on V_R. Pears 2000 eq. 9–12
             gives a per-sample σ_VR (Q = (Δt σ sin φ)² ...) without a value, which would make the
             filter depend on the sample rate; as a density the variance added over a time T is
@@ -237,6 +247,7 @@ class LinesConfig:
     sigma_fixed_m: float = 0.02
     sigma_quadratic: tuple[float, float, float] = (0.0, 0.0, 1.25e-3)
     sigma_min_m: float = 1e-4
+    span_truncation: bool = True
     v_noise_density_mps_sqrthz: float = 0.05
     omega_noise_density_radps_sqrthz: float = 0.01
     grow_test_samples: int = 5

@@ -157,6 +157,63 @@ def range_sigma_at(c0, c1, c2, r, smin):
     return s if s > smin else smin
 
 
+_SQRT2 = math.sqrt(2.0)
+_INV_SQRT2PI = 1.0 / math.sqrt(2.0 * math.pi)
+_SPAN_FAR = 8.0  # a bound this many σ away cuts less than 1e-15 of the Gaussian
+
+
+@njit(cache=True)
+def span_truncation(r_hat, sr, rmin, rmax, out):
+    """The range span's cut on one sample (ours; docs/lines.md, "Range span").
+
+    A draw r = r̂ + σ ε outside [``rmin``, ``rmax``] is not reported (REP 117: ±inf), so a
+    reported sample is N(r̂, σ²) truncated to the span, with α = (rmin − r̂)/σ,
+    β = (rmax − r̂)/σ, Z = Φ(β) − Φ(α):
+        E[r] = r̂ + m,  m = σ (φ(α) − φ(β)) / Z,
+        Var[r] = σ² g,  g = 1 + (α φ(α) − β φ(β)) / Z − ((φ(α) − φ(β)) / Z)²,
+    and ∂E[r]/∂r̂ = g. Linearised, r − r̂ − m = g ∇r̂ δx + w with Var w = σ² g, which is the
+    pseudo-measurement ν' = (r − r̂ − m) / g of the untruncated model ∇r̂ δx with variance
+    R' = σ² / g: the gate's NIS and the update are those of the truncated model exactly.
+
+    A sample is reported only from a surface inside the span (the simulators, and a
+    triangulation sensor's depth of field, report nothing from one beyond it), so r̂ outside
+    the span is taken at its end: m and g stay those at the end (m = −σ √(2/π),
+    g = 1 − 2/π one-sided), bounded, and the residual against r̂ still pulls the line back.
+
+    ``out[0]`` := m, ``out[1]`` := g (m = 0, g = 1 where both bounds are ≥ 8 σ away).
+    """
+    rc = min(max(r_hat, rmin), rmax)
+    a = (rmin - rc) / sr
+    b = (rmax - rc) / sr
+    if a <= -_SPAN_FAR and b >= _SPAN_FAR:
+        out[0] = 0.0
+        out[1] = 1.0
+        return
+    pa = 0.0
+    apa = 0.0
+    ca = 0.0
+    if a > -_SPAN_FAR:
+        pa = _INV_SQRT2PI * math.exp(-0.5 * a * a)
+        apa = a * pa
+        ca = 0.5 * math.erfc(-a / _SQRT2)
+    pb = 0.0
+    bpb = 0.0
+    cb = 1.0
+    if b < _SPAN_FAR:
+        pb = _INV_SQRT2PI * math.exp(-0.5 * b * b)
+        bpb = b * pb
+        cb = 0.5 * math.erfc(-b / _SQRT2)
+    z = cb - ca
+    if not z > 1e-300:  # an empty span (range_min = range_max): nothing to model
+        out[0] = 0.0
+        out[1] = 1.0
+        return
+    lam = (pa - pb) / z
+    g = 1.0 + (apa - bpb) / z - lam * lam
+    out[0] = sr * lam
+    out[1] = min(max(g, 1e-12), 1.0)
+
+
 @njit(cache=True)
 def bootstrap_resigma(px, py, ox, oy, al, bc, n, rho, phi, smin, sg):
     """``sg[:n]`` := each buffered sample's σ model at the range r̂ the line (ρ, φ) predicts
@@ -327,7 +384,7 @@ def kink_statistic(rho, phi, P, ex, ey, gox, goy, gal, gr, gR, n):
 
 @njit(cache=True)
 def _grow_commit(X, P, RAY, RP, LM, st, nupd, fid, ev, nev, nis_out, nnis, j, gox, goy, gal,
-                 gr, gR, gcf, gk, gnis, ng, ncommit, smin, ray_min_sin, rj, tmp):
+                 gr, gR, gcf, gk, gnis, ng, ncommit, smin, rmin, rmax, ray_min_sin, rj, tmp):
     """Apply the first ``ncommit`` buffered growth samples to feature j in order (eq. 28–30,
     σ_r at each one's predicted range), each moving the end ray to its beam (unless nearly
     parallel to the line); returns how many stay buffered."""
@@ -335,7 +392,9 @@ def _grow_commit(X, P, RAY, RP, LM, st, nupd, fid, ev, nev, nis_out, nnis, j, go
         if not range_and_jacobian(X[j, 0], X[j, 1], gox[i], goy[i], gal[i], rj):
             continue
         sr = range_sigma_at(gcf[i, 0], gcf[i, 1], gcf[i, 2], rj[0], smin)
-        ekf_update(X, P, j, gr[i] - rj[0], rj[1], rj[2], sr * sr)
+        span_truncation(rj[0], sr, rmin, rmax, tmp)
+        ekf_update(X, P, j, (gr[i] - rj[0] - tmp[0]) / tmp[1], rj[1], rj[2],
+                   sr * sr / tmp[1])
         nis_out[nnis[0]] = gnis[i]
         nnis[0] += 1
         nupd[j] += 1
@@ -453,7 +512,7 @@ def _grow_keep(X, P, RAY, j, gox, goy, gal, gr, gR, n_test, ng, tmp, beam):
 
 @njit(cache=True)
 def _grow_refuse(X, P, RAY, RP, LM, st, nupd, fid, ev, nev, nis_out, nnis, alive, j, jfid,
-                 gox, goy, gal, gr, gR, gcf, gk, gnis, ng, n_test, smin, ray_min_sin, rj, tmp,
+                 gox, goy, gal, gr, gR, gcf, gk, gnis, ng, n_test, smin, rmin, rmax, ray_min_sin, rj, tmp,
                  beam, rec_fid, counts, bpx, bpy, box, boy, bal, bcf, nbuf, nmax):
     """The held growth failed its test: the samples before the turn (:func:`_grow_keep`) are
     applied, the rest go to the bootstrap window; returns the window's new size."""
@@ -461,7 +520,7 @@ def _grow_refuse(X, P, RAY, RP, LM, st, nupd, fid, ev, nev, nis_out, nnis, alive
         keep = _grow_keep(X, P, RAY, j, gox, goy, gal, gr, gR, n_test, ng, tmp, beam)
         if keep > 0:
             ng = _grow_commit(X, P, RAY, RP, LM, st, nupd, fid, ev, nev, nis_out, nnis, j, gox,
-                              goy, gal, gr, gR, gcf, gk, gnis, ng, keep, smin, ray_min_sin, rj,
+                              goy, gal, gr, gR, gcf, gk, gnis, ng, keep, smin, rmin, rmax, ray_min_sin, rj,
                               tmp)
     return _grow_reject(gox, goy, gal, gr, gcf, gk, ng, rec_fid, counts, bpx, bpy, box, boy,
                         bal, bcf, nbuf, nmax)
@@ -541,12 +600,14 @@ def run_scan(dt, theta_p, theta_h, ranges, sig_coef, valid, v, w, geom, fpar, ip
         valid: ``(N,)`` bool, the sample is usable.
         v, w: ``(N,)`` V_R (m/s) and θ̇_R (rad/s) over each sample's ``dt`` interval.
         geom: ``(4,)`` l, e, r₀, φ₀ (``base_link``).
-        fpar: ``(12,)`` g², N_V², N_θ̇², merge m, bootstrap σ_φ bound, split window (rad),
+        fpar: ``(14,)`` g², N_V², N_θ̇², merge m, bootstrap σ_φ bound, split window (rad),
             sweep sign s (+1: α increases through the scan), the largest beam-angle gap
             (rad) an invalid run may open inside a bootstrap window, the smallest
             |sin(beam, line)| of a bounding ray set by a measurement, σ_min (m), the growth
             test's χ²(1) bound, and the NIS bound under which a gate failure that stops a
-            held growth joins its test as evidence of a turn.
+            held growth joins its test as evidence of a turn, and the span [range_min,
+            range_max] whose cut each sample's model takes (:func:`span_truncation`; 0, inf:
+            none).
         ipar: ``(4,)`` n (fewest bootstrap samples), split misses, most bootstrap samples,
             m of the growth test (0: no test, a feature grows at once as in the paper).
         chi2_tab: ``(most + 1,)`` the bootstrap χ²(m − 2) bound for a window of m samples.
@@ -579,6 +640,8 @@ def run_scan(dt, theta_p, theta_h, ranges, sig_coef, valid, v, w, geom, fpar, ip
     smin = fpar[9]
     grow_t2 = fpar[10]
     turn2 = fpar[11]
+    rmin = fpar[12]
+    rmax = fpar[13]
     nb = ipar[0]
     split_misses = ipar[1]
     nmax = ipar[2]
@@ -589,6 +652,7 @@ def run_scan(dt, theta_p, theta_h, ranges, sig_coef, valid, v, w, geom, fpar, ip
     bear = np.zeros(2)
     beam = np.zeros(2)
     rj = np.zeros(3)
+    trunc = np.zeros(2)
     hx = np.zeros(2)
     beam2 = np.zeros(2)
     # bootstrap buffer (current base_link frame)
@@ -627,6 +691,7 @@ def run_scan(dt, theta_p, theta_h, ranges, sig_coef, valid, v, w, geom, fpar, ip
     cand_h = np.zeros((C, 2))
     cand_rhat = np.zeros(C)
     cand_R = np.zeros(C)
+    cand_g = np.ones(C)
     vis_now = np.zeros(C, dtype=np.int8)
 
     top = 0  # slots [top, C) are unused: the loops stop at top
@@ -771,10 +836,12 @@ def run_scan(dt, theta_p, theta_h, ranges, sig_coef, valid, v, w, geom, fpar, ip
                     st[j, S_GROW] = 0
                 continue
             sr = range_sigma_at(c0, c1, c2, rj[0], smin)  # σ_r at the predicted range
-            R = sr * sr
+            span_truncation(rj[0], sr, rmin, rmax, trunc)  # the span's cut: m, g
+            R = sr * sr / trunc[1]
             S = (rj[1] * rj[1] * Pj[0, 0] + 2.0 * rj[1] * rj[2] * Pj[0, 1]
                  + rj[2] * rj[2] * Pj[1, 1] + R)  # eq. 22
-            nu = r - rj[0]  # eq. 21
+            nu_t = r - rj[0] - trunc[0]  # eq. 21 (against the truncated mean r̂ + m)
+            nu = nu_t / trunc[1]  # the pseudo-measurement's innovation
             nis = nu * nu / S
             cand[ncand] = j
             cand_nis[ncand] = nis
@@ -782,15 +849,20 @@ def run_scan(dt, theta_p, theta_h, ranges, sig_coef, valid, v, w, geom, fpar, ip
             cand_S[ncand] = S
             cand_h[ncand, 0] = rj[1]
             cand_h[ncand, 1] = rj[2]
-            cand_rhat[ncand] = rj[0]
+            cand_rhat[ncand] = rj[0] + trunc[0]
             cand_R[ncand] = R
+            cand_g[ncand] = trunc[1]
             if nis < near_nis:
                 near_nis = nis
                 near = ncand
             if nis <= g2:  # eq. 27
                 npass += 1
-                if abs(nu) < best_abs:  # several matches: the smallest innovation wins
-                    best_abs = abs(nu)
+                # several matches: the smallest innovation wins, taken against the beam's
+                # intersection range (which surface the beam met is geometry: the span's cut
+                # changes the reading's distribution, and would let a far, wide candidate
+                # whose shifted mean comes near the reading win it)
+                if abs(r - rj[0]) < best_abs:
+                    best_abs = abs(r - rj[0])
                     best = ncand
             ncand += 1
 
@@ -874,19 +946,19 @@ def run_scan(dt, theta_p, theta_h, ranges, sig_coef, valid, v, w, geom, fpar, ip
             if alive[gj] == 1 and fid[gj] == gfid and \
                     _grow_test(X, P, RAY, gj, gox, goy, gal, gr, gR, n_test, tmp) <= grow_t2:
                 _grow_commit(X, P, RAY, RP, LM, st, nupd, fid, ev, nev, nis_out, nnis, gj,
-                             gox, goy, gal, gr, gR, gcf, gk, gnis, ng, ng, smin, ray_min_sin, rj,
+                             gox, goy, gal, gr, gR, gcf, gk, gnis, ng, ng, smin, rmin, rmax, ray_min_sin, rj,
                              tmp)
             else:
                 nbuf = _grow_refuse(X, P, RAY, RP, LM, st, nupd, fid, ev, nev, nis_out, nnis,
                                     alive, gj, gfid, gox, goy, gal, gr, gR, gcf, gk, gnis, ng,
-                                    n_test, smin, ray_min_sin, rj, tmp, beam2, rec_fid, counts,
+                                    n_test, smin, rmin, rmax, ray_min_sin, rj, tmp, beam2, rec_fid, counts,
                                     bpx, bpy, box, boy, bal, bcf, nbuf, nmax)
             ng = 0
             gj = -1
 
         if near >= 0:
             rec_rhat[k] = cand_rhat[near]
-            rec_S[k] = cand_S[near]
+            rec_S[k] = cand_S[near] * cand_g[near] * cand_g[near]
             rec_nis[k] = cand_nis[near]
             rec_sig[k] = math.sqrt(cand_R[near])
         else:
@@ -989,7 +1061,7 @@ def run_scan(dt, theta_p, theta_h, ranges, sig_coef, valid, v, w, geom, fpar, ip
         nnis[0] += 1
         rec_fid[k] = fid[j]
         rec_rhat[k] = cand_rhat[best]
-        rec_S[k] = S
+        rec_S[k] = S * cand_g[best] * cand_g[best]
         rec_nis[k] = cand_nis[best]
         rec_sig[k] = math.sqrt(R)
         if vis_now[j] == 0 and gm > 0:
@@ -1002,12 +1074,12 @@ def run_scan(dt, theta_p, theta_h, ranges, sig_coef, valid, v, w, geom, fpar, ip
                 if alive[gj] == 1 and fid[gj] == gfid and \
                         _grow_test(X, P, RAY, gj, gox, goy, gal, gr, gR, ng, tmp) <= grow_t2:
                     _grow_commit(X, P, RAY, RP, LM, st, nupd, fid, ev, nev, nis_out, nnis, gj,
-                                 gox, goy, gal, gr, gR, gcf, gk, gnis, ng, ng, smin, ray_min_sin,
+                                 gox, goy, gal, gr, gR, gcf, gk, gnis, ng, ng, smin, rmin, rmax, ray_min_sin,
                                  rj, tmp)
                 else:
                     nbuf = _grow_refuse(X, P, RAY, RP, LM, st, nupd, fid, ev, nev, nis_out,
                                         nnis, alive, gj, gfid, gox, goy, gal, gr, gR, gcf, gk,
-                                        gnis, ng, ng, smin, ray_min_sin, rj, tmp, beam2,
+                                        gnis, ng, ng, smin, rmin, rmax, ray_min_sin, rj, tmp, beam2,
                                         rec_fid, counts, bpx, bpy, box, boy, bal, bcf, 0, nmax)
                     nbuf = 0  # this sample matched: the window restarts after it
                 ng = 0
@@ -1035,7 +1107,7 @@ def run_scan(dt, theta_p, theta_h, ranges, sig_coef, valid, v, w, geom, fpar, ip
                     # another surface's
                     nbuf = _grow_refuse(X, P, RAY, RP, LM, st, nupd, fid, ev, nev, nis_out,
                                         nnis, alive, j, fid[j], gox, goy, gal, gr, gR, gcf, gk,
-                                        gnis, ng, ng, smin, ray_min_sin, rj, tmp, beam2,
+                                        gnis, ng, ng, smin, rmin, rmax, ray_min_sin, rj, tmp, beam2,
                                         rec_fid, counts, bpx, bpy, box, boy, bal, bcf, 0, nmax)
                     ng = 0
                     gj = -1
@@ -1043,7 +1115,7 @@ def run_scan(dt, theta_p, theta_h, ranges, sig_coef, valid, v, w, geom, fpar, ip
                 else:
                     ng = _grow_commit(X, P, RAY, RP, LM, st, nupd, fid, ev, nev, nis_out,
                                       nnis, j, gox, goy, gal, gr, gR, gcf, gk, gnis, ng,
-                                      ng - gm + 1, smin, ray_min_sin, rj, tmp)
+                                      ng - gm + 1, smin, rmin, rmax, ray_min_sin, rj, tmp)
             continue
         ekf_update(X, P, j, nu, h0, h1, R)  # eq. 28–30
         nupd[j] += 1
@@ -1103,11 +1175,11 @@ def run_scan(dt, theta_p, theta_h, ranges, sig_coef, valid, v, w, geom, fpar, ip
         if alive[gj] == 1 and fid[gj] == gfid and \
                 _grow_test(X, P, RAY, gj, gox, goy, gal, gr, gR, ng, tmp) <= grow_t2:
             _grow_commit(X, P, RAY, RP, LM, st, nupd, fid, ev, nev, nis_out, nnis, gj, gox,
-                         goy, gal, gr, gR, gcf, gk, gnis, ng, ng, smin, ray_min_sin, rj, tmp)
+                         goy, gal, gr, gR, gcf, gk, gnis, ng, ng, smin, rmin, rmax, ray_min_sin, rj, tmp)
         else:
             nbuf = _grow_refuse(X, P, RAY, RP, LM, st, nupd, fid, ev, nev, nis_out, nnis, alive,
                                 gj, gfid, gox, goy, gal, gr, gR, gcf, gk, gnis, ng, ng, smin,
-                                ray_min_sin, rj, tmp, beam2, rec_fid, counts, bpx, bpy, box, boy,
+                                rmin, rmax, ray_min_sin, rj, tmp, beam2, rec_fid, counts, bpx, bpy, box, boy,
                                 bal, bcf, nbuf, nmax)
     return nbuf
 

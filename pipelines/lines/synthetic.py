@@ -71,7 +71,8 @@ class ScanSimulator:
         theta_p: ``(N,)`` beam angles in the laser frame.
         sample_dt_s: time between samples; scan_period_s: time between scan starts.
         geometry: the sensor offsets; theta_h: head angle (scalar or callable of time).
-        sigma_m: range noise σ (scalar or callable of the true range); range_max_m: +inf beyond.
+        sigma_m: range noise σ; range_max_m / range_min_m: the span, a reading beyond it (or a
+            surface beyond range_max_m) reported as ±inf.
         pose0, v_mps, omega_radps: the motion.
     """
 
@@ -120,7 +121,9 @@ class ScanSimulator:
         if noise:
             finite = np.isfinite(true)
             r[finite] = true[finite] + sig * self.rng.standard_normal(int(finite.sum()))
-        r[true > self.range_max_m] = np.inf
+        # outside the span nothing is reported (REP 117), decided on the reading as a sensor does
+        r[(true > self.range_max_m) | (r > self.range_max_m)] = np.inf
+        r[(r < self.range_min_m) & np.isfinite(r)] = -np.inf
         dt = np.full(len(t), self.sample_dt_s)
         dt[0] = 0.0 if k == 0 else self.scan_period_s - self.sample_dt_s * (len(t) - 1)
         return ScanSamples(dt, self.theta_p, th_h, r, self.v_mps, self.omega_radps,

@@ -214,11 +214,13 @@ class TrackEvent:
 class ScanRecord:
     """Per-sample gates and matches of one scan (``step(..., record=True)``), all ``(N,)``.
 
-    ``r_hat`` and ``S``: predicted range and innovation variance of the matched feature (of the
-    nearest candidate by NIS when none matched; NaN without a candidate); the gate is
-    r̂ ± g √S. ``feature_id``: matched feature (−1 none); ``nis``: ν² / S of that candidate;
+    ``r_hat`` and ``S``: predicted mean range and innovation variance of the matched feature
+    (of the nearest candidate by NIS when none matched; NaN without a candidate), with the
+    span's cut where it reaches (``LinesConfig.span_truncation``); the gate is r̂ ± g √S.
+    ``feature_id``: matched feature (−1 none); ``nis``: ν² / S of that candidate;
     ``sigma_r``: the range σ used (at the matched, else nearest, candidate's predicted range;
-    without a candidate at the measured range); ``valid``: the sample was usable.
+    without a candidate at the measured range; near an end of the span the pseudo-measurement's
+    σ_r / √g, ``kernel.span_truncation``); ``valid``: the sample was usable.
     """
 
     r_hat: np.ndarray
@@ -410,6 +412,12 @@ class LineTracker:
                    + np.where(coef[:, 2] != 0.0, coef[:, 2] * r * r, 0.0))
         return np.where(np.isfinite(sig), np.maximum(sig, self.config.sigma_min_m), np.nan)
 
+    @staticmethod
+    def _span(scan: ScanSamples) -> tuple[float, float]:
+        """The reported span [range_min, range_max] whose cut the kernel models
+        (``kernel.span_truncation``); a range_min ≤ 0 cuts nothing a range can reach."""
+        return max(float(scan.range_min_m), 0.0), float(scan.range_max_m)
+
     def step(self, scan: ScanSamples, scan_index: int, stamp_s: float,
              record: bool = False) -> ScanReport:
         """Run one scan through the filter and the track management.
@@ -444,7 +452,8 @@ class LineTracker:
         fpar = np.array([cfg.gate_g2, qv + scan.q_v_extra, qw + scan.q_omega_extra, cfg.merge_sigma, cfg.bootstrap_max_sigma_phi_rad,
                          cfg.split_window_steps * dstep, sdir, boot_gap,
                          math.sin(cfg.endpoint_min_angle_rad), cfg.sigma_min_m,
-                         self._grow_chi2, cfg.grow_test_turn_sigma ** 2])
+                         self._grow_chi2, cfg.grow_test_turn_sigma ** 2,
+                         *(self._span(scan) if cfg.span_truncation else (-math.inf, math.inf))])
         ipar = np.array([nb, cfg.split_misses, cfg.bootstrap_max_samples,
                          cfg.grow_test_samples if cfg.grow_test_prob is not None else 0],
                         dtype=np.int64)
