@@ -54,6 +54,7 @@ from pipelines.common.rows import Columns, RowsFactory
 from pipelines.common.startup import replaying
 from pipelines.common.wheels import MAX_RATE_RADPS, MAX_SPEED_MPS, WheelEncoders
 from pipelines.lines.deadreckoning import DeadReckoningCovariance
+from pipelines.lines.model import wrap_angle
 from pipelines.lines.motion import (
     AngleHistory,
     PlanarPoses,
@@ -74,6 +75,8 @@ from pipelines.registry import RunContext, RunnerAdapter, RunResult
 
 MAX_SCAN_DURATION_S = 10.0  # samples × time_increment beyond this is not a scan
 MAX_SCAN_TILT_DEG = 5.0  # a fixed scanner's scan plane tilted more than this: degraded
+HELD_MOUNT_MAX_M = 0.01  # a fixed scanner's /tf mount that moves more than this is said
+HELD_MOUNT_MAX_RAD = math.radians(0.5)
 MAX_RANGE_M = 1e5  # a range_max beyond this is taken as "no limit" for scoring's ray cast
 PLOT_SCANS_DEFAULT = (0.15, 0.4, 0.65, 0.9)  # fractions of the run drawn when plot_scans is empty
 TF_HEAD_POINTS = 9  # head-angle lookups per scan in head = tf mode (interpolated between)
@@ -312,6 +315,7 @@ class LinesRun:
                                      cfg.wheel_signs, "wheel_signs")
         self._head_idx: int | None = None
         self._geom: dict[str, Any] | None = None
+        self._held_mount: tuple[float, float, float] | None = None  # a fixed scanner's /tf mount
         self.laser_frame = ""
         self._scorer: Any = None
         if self.use_gt:
@@ -480,8 +484,12 @@ class LinesRun:
         body = cfg.body_frame
         mode = self.head_mode
         if mode == "auto":
-            until = fr.available_until(body, frame) if frame else None
-            mode = "tf" if until is not None and until != STATIC_UNTIL_NS else "fixed"
+            # a turning head is the documented chain body -> head_frame (moving) -> scan frame;
+            # a scanner whose transform is only on /tf (ROS 1 static_transform_publisher, a
+            # recording without /tf_static) but has no head frame is a fixed scanner
+            until = fr.available_until(body, cfg.head_frame) if frame else None
+            mode = "tf" if until is not None and until != STATIC_UNTIL_NS \
+                and fr.lookup(cfg.head_frame, frame) is not None else "fixed"
             self.head_mode = mode
         tf: dict[str, float] = {}
         upside_down = bool(cfg.sensor_upside_down)
@@ -492,6 +500,12 @@ class LinesRun:
             if T is not None:
                 x, y, yaw = planar_of(T)
                 tf = {"l_m": x, "e_m": y, "r0_m": 0.0, "phi0_rad": 0.0, "yaw_rad": yaw}
+                if fr.available_until(body, frame) != STATIC_UNTIL_NS:
+                    self._held_mount = (x, y, yaw)
+                    self.notes.append(
+                        f"{body} -> {frame} is on /tf, not /tf_static: read at the first scan "
+                        "and held (a fixed scanner; a head that turns needs head = tf and its "
+                        "head_frame)")
                 # the scan plane: the scanner's z axis in body_frame (the beams turn about it)
                 z_up = float(T[2, 2])
                 if cfg.sensor_upside_down is None:
@@ -577,6 +591,22 @@ class LinesRun:
         return {"head": mode, **values, "upside_down": upside_down, "source": source,
                 "frame": frame}
 
+    def _check_held_mount(self, frame: str, t_ns: int) -> None:
+        """A fixed scanner's mount read from /tf at the first scan must not move later: the
+        first scan that finds it moved (1 cm, 0.5°) is said once, as a degraded run."""
+        T = self.frames.lookup(self.cfg.body_frame, frame, t_ns)
+        if T is None:
+            return
+        x, y, yaw = planar_of(T)
+        x0, y0, yaw0 = self._held_mount
+        d, dyaw = math.hypot(x - x0, y - y0), abs(wrap_angle(yaw - yaw0))
+        if d > HELD_MOUNT_MAX_M or dyaw > HELD_MOUNT_MAX_RAD:
+            self.degraded.append(
+                f"{self.cfg.body_frame} -> {frame} (on /tf) moved {d * 100:.1f} cm and "
+                f"{math.degrees(dyaw):.1f}° after the first scan, held fixed by head = fixed: "
+                "for a turning head give head = tf and its head_frame")
+            self._held_mount = None
+
     def _head_angles(self, t: np.ndarray, t0: int, end: int) -> tuple[np.ndarray, bool]:
         """θ_h per sample (without the zero direction), and whether the data covered it."""
         if self.head_mode == "joint":
@@ -626,6 +656,8 @@ class LinesRun:
                 self.notes.append("LaserScan time_increment is 0: each scan's beams are taken "
                                   "as simultaneous (at its header stamp)")
         geom = self._geom
+        if self._held_mount is not None:
+            self._check_held_mount(scan.header.frame_id, p.t_ns)
         ranges = np.asarray(scan.ranges, dtype=np.float64)
         n = ranges.shape[0]
         ti_ns = float(scan.time_increment) * 1e9

@@ -512,3 +512,87 @@ def test_an_error_in_a_scan_processed_later_names_that_scan(building_log: Path, 
     line = [ln for ln in res.output.splitlines() if ln.startswith("scanloc: error: ")][0]
     assert "topic /scan: the message stamped" in line and "a value no scanner gives" in line
     assert "/odom" not in line
+
+
+def _mount_on_tf(msgs, yaw_of_t=None, rate_hz: float = 20.0):
+    """The log with ``base_link -> laser`` moved from /tf_static to /tf (a ROS 1
+    static_transform_publisher, or a recording without /tf_static), published at ``rate_hz``;
+    ``yaw_of_t(t_s)`` adds a turn to it."""
+    from formats.records import Header, TFMessage, Transform
+    from pipelines.simulation.imu import quat_from_yaw
+
+    static = next(rec for topic, _, rec in msgs if topic == "/tf_static").transforms[0]
+    t0 = min(t for _, t, _ in msgs)
+    t1 = max(t for _, t, _ in msgs)
+    out = [(topic, t, rec) for topic, t, rec in msgs if topic != "/tf_static"]
+    step = round(1e9 / rate_hz)
+    x, y, z, w = np.asarray(static.quat_xyzw, dtype=float)
+    yaw0 = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))  # the scenario's: yaw only
+    for t in range(t0, t1 + step, step):
+        q = quat_from_yaw(yaw0 + (yaw_of_t((t - t0) * 1e-9) if yaw_of_t is not None else 0.0))
+        tr = Transform(Header(t, static.header.frame_id), static.child_frame_id,
+                       static.translation, q)
+        out.append(("/tf", t, TFMessage((tr,))))
+    out.sort(key=lambda m: m[1])
+    return out
+
+
+def test_a_fixed_scanner_whose_mount_is_only_on_tf_is_a_fixed_scanner(building_msgs,
+                                                                        tmp_path: Path) -> None:
+    """Without a head frame in the chain, a ``base_link -> laser`` on /tf is the fixed
+    scanner's mount (it had been read as a turning head: offsets lost, the intensity σ model,
+    33 % within 2σ); with the default preset the run equals the /tf_static one under
+    ``--preset planar``, and says where the mount came from."""
+    msgs, side = building_msgs
+    ref = _planar_run(tmp_path / "ref", "static", msgs, side)
+    log = write(tmp_path / "tf.mcap", _mount_on_tf(msgs), side)
+    res = scanloc("run", log, "--pipeline", "lines", "--no-plots", "--out", tmp_path / "o")
+    assert res.exit_code == 0, res.output
+    m = manifest(tmp_path / "o")
+    assert m["sensor_geometry"]["head"] == "fixed"
+    assert m["sensor_geometry"]["yaw_rad"] == pytest.approx(math.radians(1.0), abs=1e-9)
+    assert any("on /tf, not /tf_static" in n for n in m["notes"])
+    assert m["lines_score"] == ref["lines_score"]
+    assert m["status"] == "complete"
+
+
+def test_a_mount_on_tf_that_turns_is_degraded(building_msgs, tmp_path: Path) -> None:
+    msgs, side = building_msgs
+    log = write(tmp_path / "turn.mcap", _mount_on_tf(msgs, lambda t: 0.05 * t), side)
+    res = scanloc("run", log, "--pipeline", "lines", "--no-plots", "--out", tmp_path / "o")
+    assert res.exit_code == 0, res.output
+    m = manifest(tmp_path / "o")
+    assert m["status"] == "degraded"
+    assert any("moved" in d and "head = tf" in d for d in m["degraded"])
+
+
+def test_a_head_turning_on_tf_is_still_found_as_a_head(tmp_path: Path) -> None:
+    """The paper's head with its angle published as the ``sensor_mount -> sensor_head``
+    transform on /tf instead of a JointState: ``head = auto`` reads it as the turning head
+    (the chain holds ``head_frame``), and tracks as the JointState run does."""
+    from formats.records import Header, TFMessage, Transform
+    from pipelines.simulation import laser as ll
+
+    log = ll.make(4, 6.0)
+    msgs = list(log.messages)
+    joint = write(tmp_path / "joint.mcap", msgs, log.side_files)
+    as_tf = []
+    for topic, t, rec in msgs:
+        if topic == "/sensor_head/joint_states":
+            a = float(rec.position[0])
+            q = np.array([0.0, 0.0, math.sin(a / 2), math.cos(a / 2)])
+            rec = TFMessage((Transform(Header(t, "sensor_mount"), "sensor_head", np.zeros(3), q),))
+            topic = "/tf"
+        as_tf.append((topic, t, rec))
+    tf = write(tmp_path / "tf.mcap", as_tf, log.side_files)
+    runs = {}
+    for name, path in (("joint", joint), ("tf", tf)):
+        res = scanloc("run", path, "--pipeline", "lines", "--no-plots", "--out", tmp_path / name)
+        assert res.exit_code == 0, res.output
+        runs[name] = manifest(tmp_path / name)
+    assert runs["joint"]["sensor_geometry"]["head"] == "joint"
+    assert runs["tf"]["sensor_geometry"]["head"] == "tf"
+    a, b = runs["joint"]["lines_score"], runs["tf"]["lines_score"]
+    assert b["segments_tracked"] == a["segments_tracked"] == a["segments_visible"]
+    assert b["within_2sigma"] == pytest.approx(a["within_2sigma"], abs=0.01)
+    assert b["rho_error_mean_m"] == pytest.approx(a["rho_error_mean_m"], abs=1e-4)
