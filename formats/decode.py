@@ -438,7 +438,12 @@ def decode_gnss_epoch(msg: Any) -> r.GnssEpoch:
 def decode_laserscan(msg: Any) -> r.LaserScan:
     scalars = ("angle_min", "angle_max", "angle_increment", "time_increment", "scan_time",
                "range_min", "range_max")
-    vals = floats([_float(msg, k) for k in scalars], what="LaserScan angles/limits")
+    vals = [_float(msg, k) for k in scalars]
+    for k, v in zip(scalars, vals):
+        # range_max = +inf is a scanner without a far limit (pointcloud_to_laserscan's default,
+        # 1.8e308, is +inf as float32); every other field must be finite
+        if not math.isfinite(v) and not (k == "range_max" and v == math.inf):
+            raise DecodeError(f"LaserScan {k} is {v!r}")
     ranges = _numbers(_f(msg, "ranges"), "LaserScan ranges").astype(np.float32)
     intens = _numbers(_f(msg, "intensities"), "LaserScan intensities").astype(np.float32)
     if intens.size not in (0, ranges.size):

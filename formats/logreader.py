@@ -58,6 +58,7 @@ from formats.errors import LogFormatError, UsageError
 from formats.records import TFMessage
 
 log = logging.getLogger(__name__)
+BAD_WARNINGS_PER_TOPIC = 5  # --skip-bad: skipped messages logged per topic; all are counted
 
 LogFormat = Literal["mcap", "ros1", "ros2"]
 MCAP_MAGIC = b"\x89MCAP0\r\n"
@@ -793,7 +794,11 @@ class Log:
                 if not self.skip_bad:
                     raise LogFormatError(self.path, reason, topic=topic, index=i) from err
                 st.bad += 1
-                log.warning("%s: topic %s message #%d skipped: %s", self.path, topic, i, reason)
+                if st.bad <= BAD_WARNINGS_PER_TOPIC:
+                    more = " (later ones counted, not logged)" \
+                        if st.bad == BAD_WARNINGS_PER_TOPIC else ""
+                    log.warning("%s: topic %s message #%d skipped: %s%s", self.path, topic, i,
+                                reason, more)
                 continue
             yield Message(topic_roles[topic], topic, i, t_ns, log_ns, record), log_ns
 

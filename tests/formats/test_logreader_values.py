@@ -77,7 +77,9 @@ INVALID: dict[str, tuple[object, object, str]] = {
     "fix_altitude": (FIX, rep(FIX, altitude_m=INF), "NavSatFix position is infinite"),
     "fix_cov": (FIX, rep(FIX, position_cov=_with(np.eye(3), 0, INF)),
                 "NavSatFix covariance is infinite"),
-    "scan_limits": (SCAN, rep(SCAN, angle_increment=NAN), "LaserScan angles/limits holds NaN/inf"),
+    "scan_limits": (SCAN, rep(SCAN, angle_increment=NAN), "LaserScan angle_increment is nan"),
+    "scan_range_min": (SCAN, rep(SCAN, range_min=INF), "LaserScan range_min is inf"),
+    "scan_range_max_nan": (SCAN, rep(SCAN, range_max=NAN), "LaserScan range_max is nan"),
     "joint_velocity": (JOINTS, rep(JOINTS, velocity=_with(np.zeros(2), 1, INF)),
                        "JointState velocity holds NaN/inf"),
     "joint_position": (JOINTS, rep(JOINTS, position=_with(np.zeros(2), 0, NAN)),
@@ -104,6 +106,8 @@ VALID: dict[str, object] = {
                                         position_cov=np.full((3, 3), NAN)),
     "scan_ranges": rep(SCAN, ranges=np.array([NAN, INF, -INF, 1.0, 0.0], np.float32),
                        intensities=np.array([NAN, 0, 1, 2, INF], np.float32)),
+    # a scanner without a far limit (pointcloud_to_laserscan's default 1.8e308: +inf in float32)
+    "scan_range_max_inf": rep(SCAN, range_max=INF),
     "cloud_points": r.PointCloud(H, 2, 2, {
         "x": np.array([[NAN, 1], [INF, 2]], np.float32),
         "y": np.array([[0, -INF], [1, 2]], np.float32),

@@ -596,3 +596,35 @@ def test_a_head_turning_on_tf_is_still_found_as_a_head(tmp_path: Path) -> None:
     assert b["segments_tracked"] == a["segments_tracked"] == a["segments_visible"]
     assert b["within_2sigma"] == pytest.approx(a["within_2sigma"], abs=0.01)
     assert b["rho_error_mean_m"] == pytest.approx(a["rho_error_mean_m"], abs=1e-4)
+
+
+def test_a_scanner_without_a_far_limit_runs(building_msgs, tmp_path: Path) -> None:
+    """``range_max = +inf`` (pointcloud_to_laserscan's default 1.8e308 is +inf as float32) is a
+    scanner without a far limit, not a bad message: the run tracks the building as with the
+    finite limit (the simulated beams never reached it)."""
+    msgs, side = building_msgs
+    ref = _planar_run(tmp_path / "ref", "finite", msgs, side)
+    inf = [(topic, t, dataclasses.replace(rec, range_max=math.inf) if topic == "/scan" else rec)
+           for topic, t, rec in msgs]
+    m = _planar_run(tmp_path / "inf", "inf", inf, side)
+    assert m["topics"]["/scan"]["bad"] == 0
+    assert m["counts"]["scans"] == ref["counts"]["scans"]
+    assert m["lines_score"]["segments_tracked"] == ref["lines_score"]["segments_tracked"]
+    assert m["lines_score"]["within_2sigma"] == pytest.approx(
+        ref["lines_score"]["within_2sigma"], abs=0.02)
+
+
+def test_skipped_bad_scans_are_logged_a_few_times_and_all_counted(building_msgs, tmp_path: Path,
+                                                                    caplog) -> None:
+    msgs, side = building_msgs
+    bad = [(topic, t, dataclasses.replace(rec, range_min=math.nan) if topic == "/scan" and
+            i % 2 else rec) for i, (topic, t, rec) in enumerate(msgs)]
+    n_bad = sum(1 for i, (topic, _, _) in enumerate(msgs) if topic == "/scan" and i % 2)
+    log = write(tmp_path / "bad.mcap", bad, side)
+    res = CliRunner().invoke(cli, ["run", str(log), "--pipeline", "lines", "--preset", "planar",
+                                   "--no-plots", "--skip-bad", "--out", str(tmp_path / "o")])
+    assert res.exit_code == 0, res.output
+    said = [rec.getMessage() for rec in caplog.records
+            if "skipped: LaserScan range_min is nan" in rec.getMessage()]
+    assert len(said) == 5 and "later ones counted, not logged" in said[-1]
+    assert manifest(tmp_path / "o")["topics"]["/scan"]["bad"] == n_bad > 5
