@@ -244,7 +244,12 @@ def run_pipeline(spec: registry.PipelineSpec, log_path: Path, cfg: Any, options:
                 if not any(len(t) for t in result.trajectories.values()):
                     raise error or PipelineError(  # nothing to write
                         f"{log_path}: {result.failed or f'{spec.name}: no poses were estimated'}")
-                if error is None and (result.failed or result.degraded):
+                degraded = list(result.degraded)
+                if read_error is not None:
+                    # --skip-bad stopped at an unreadable region: the result is the part before it
+                    degraded.append(f"reading stopped at an unreadable part of the log "
+                                    f"({read_error}); the result covers what came before it")
+                if error is None and (result.failed or degraded):
                     status = "degraded"
                     if result.failed:
                         error = PipelineError(f"{log_path}: {result.failed}")
@@ -252,7 +257,7 @@ def run_pipeline(spec: registry.PipelineSpec, log_path: Path, cfg: Any, options:
                     "status": status,
                     "error": None if error is None else str(error) or type(error).__name__,
                     "read_error": None if read_error is None else str(read_error),
-                    "degraded": result.degraded,
+                    "degraded": degraded,
                     "roles": roles, "roles_read": sorted(read),
                     "notes": result.notes, "counts": result.counts, **result.manifest}
                 try:
@@ -271,7 +276,7 @@ def run_pipeline(spec: registry.PipelineSpec, log_path: Path, cfg: Any, options:
             outdir.discard()  # nothing written (or a failure while writing): --out as it was
     ctx = click.get_current_context(silent=True)
     quiet = bool(ctx and ctx.find_root().obj and ctx.find_root().obj.get("quiet"))
-    for warning in [] if quiet else result.degraded:
+    for warning in [] if quiet else degraded:
         click.echo(f"warning: {warning}", err=True)
     if error is not None:
         raise error

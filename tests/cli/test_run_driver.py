@@ -242,6 +242,13 @@ def test_truncated_log_gives_a_partial_result(circle_log: Path, tmp_path: Path) 
     x, _, _ = truth((est.t_ns - T0_NS) * 1e-9)
     np.testing.assert_allclose(est.xyz[:, 0], x, atol=1e-9)  # what was read is right
     assert not list(out.glob(".scanloc-spool-*"))
+    # --skip-bad finishes with the readable part: exit 0, but not "complete"
+    res = run_dr(cut, tmp_path / "skip", "--skip-bad")
+    m = json.loads((tmp_path / "skip" / "manifest.json").read_text())
+    assert m["status"] == "degraded" and m["error"] is None and m["read_error"]
+    assert any(d.startswith("reading stopped at an unreadable part of the log") for d in m["degraded"])
+    assert "warning: reading stopped at an unreadable part" in res.output
+    assert len(read_tum(tmp_path / "skip" / "trajectory_dr.tum")) == len(est)
 
 
 def test_a_data_error_from_the_pipeline_stops_or_is_skipped(tmp_path: Path) -> None:
