@@ -890,6 +890,10 @@ class LinesPipeline(RunnerAdapter):
                          "them: the last values were held")
             if ext > 0.2 * max(1, n):
                 degraded.append(f"{ext} of {n} scans without odometry / head angles covering them")
+        if counts.get("scans_overlapping"):
+            notes.append(f"{counts['scans_overlapping']} scans started before the previous one "
+                         "ended (header stamps going back, or scans overlapping in time): taken "
+                         "in stamp order, the motion between them from the previous scan's end")
         if counts.get("scans_reversed_in_time"):
             notes.append(f"{counts['scans_reversed_in_time']} scans had a negative time_increment "
                          "(beams listed from the last one taken): read in the order taken")

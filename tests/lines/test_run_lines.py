@@ -628,3 +628,20 @@ def test_skipped_bad_scans_are_logged_a_few_times_and_all_counted(building_msgs,
             if "skipped: LaserScan range_min is nan" in rec.getMessage()]
     assert len(said) == 5 and "later ones counted, not logged" in said[-1]
     assert manifest(tmp_path / "o")["topics"]["/scan"]["bad"] == n_bad > 5
+
+
+def test_scans_stamped_back_in_time_are_said(building_msgs, tmp_path: Path) -> None:
+    """A driver whose header stamps jump back (stamped on arrival, clock steps): the scans are
+    taken in stamp order and a note counts the ones that start before the previous one ends."""
+    msgs, side = building_msgs
+    out, k = [], 0
+    for topic, t, rec in msgs:
+        if topic == "/scan":
+            k += 1
+            if k in (40, 80):
+                rec = dataclasses.replace(rec, header=dataclasses.replace(
+                    rec.header, stamp_ns=rec.header.stamp_ns - 20_000_000))
+        out.append((topic, t, rec))
+    m = _planar_run(tmp_path, "back", out, side)
+    assert m["counts"]["scans_overlapping"] == 2
+    assert any(n.startswith("2 scans started before the previous one ended") for n in m["notes"])
