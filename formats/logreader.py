@@ -251,6 +251,19 @@ def _not_a_bag_folder(path: Path) -> str:
     return f"{path}: a folder without metadata.yaml is not a ROS 2 bag"
 
 
+def _single_mcap_storage(path: Path) -> Path | None:
+    """The bag folder's storage file when metadata.yaml lists exactly one and it is MCAP."""
+    try:
+        meta = yaml.safe_load((path / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+        files = [path / rel for rel in meta.get("relative_file_paths", [])]
+    except (OSError, yaml.YAMLError, KeyError, TypeError, AttributeError):
+        return None
+    if len(files) != 1 or files[0].suffix != ".mcap" or not files[0].is_file():
+        return None
+    with files[0].open("rb") as f:
+        return files[0] if f.read(len(MCAP_MAGIC)) == MCAP_MAGIC else None
+
+
 # --- backends --------------------------------------------------------------------------------
 
 
@@ -654,10 +667,25 @@ class Log:
         self.stats: dict[str, TopicStats] = {}
         self.read_error: str | None = None  # set when skip_bad stopped at an unreadable region
         self._backend: _McapBackend | _RosbagsBackend = (
-            _McapBackend(path) if self.format == "mcap" else _RosbagsBackend(path, self.format))
+            _McapBackend(path) if self.format == "mcap" else self._rosbags_backend(path))
         self._topics: list[TopicInfo] | None = None
         self._rejected: set[tuple[str, int]] = set()
         self._peeked: dict[str, Any] = {}
+
+    def _rosbags_backend(self, path: Path) -> _McapBackend | _RosbagsBackend:
+        """rosbags for ROS 1 and ROS 2 bags; a ROS 2 bag whose one MCAP storage file rosbags
+        cannot open (cut short: its summary and end magic gone) is read from that file by the
+        MCAP backend, which uses everything before the damage, as for a plain MCAP file."""
+        try:
+            return _RosbagsBackend(path, self.format)
+        except LogFormatError as err:
+            storage = _single_mcap_storage(path) if self.format == "ros2" else None
+            if storage is None:
+                raise
+            log.warning("%s: %s; reading its MCAP storage file %s directly", path, err.reason,
+                        storage.name)
+            self.path = storage
+            return _McapBackend(storage)
 
     def close(self) -> None:
         self._backend.close()

@@ -92,6 +92,24 @@ def test_truncated(tmp_path, fmt, name, kw):
     assert "\n" not in str(exc.value)
 
 
+def test_a_ros2_mcap_bag_cut_short_is_read_up_to_the_cut(tmp_path, caplog):
+    """rosbags cannot open a bag whose MCAP storage lost its summary; the storage file itself
+    is read up to the cut (as a plain MCAP file is), with a warning naming it."""
+    p = _poses(tmp_path / "cut2", "ros2", ros2_storage="mcap")
+    storage = _storage(p)
+    data = storage.read_bytes()
+    storage.write_bytes(data[: len(data) * 2 // 3])
+    got, log = _read_all(p, skip_bad=True)
+    direct, _ = _read_all(storage, skip_bad=True)
+    assert 0 < len(got) == len(direct) < 400
+    assert [m.record.position[0] for m in got] == [float(i) for i in range(len(got))]
+    assert log.read_error is not None
+    assert any(f"reading its MCAP storage file {storage.name} directly" in rec.getMessage()
+               for rec in caplog.records)
+    with pytest.raises(LogFormatError, match=re.escape(str(storage))):
+        _read_all(p)
+
+
 def _chunk_middle(p) -> int:
     """Byte offset in the middle of the second MCAP chunk."""
     with p.open("rb") as f:
