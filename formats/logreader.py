@@ -400,8 +400,10 @@ class _RosbagsBackend:
             self._reader = AnyReader([path])
             self._reader.open()
         except ROSBAGS_READ_ERRORS as err:
-            hint = (f" (a recording that did not end cleanly: `rosbag reindex {path}` rebuilds "
-                    "its index)") if fmt == "ros1" and "not indexed" in str(err) else ""
+            text = str(err)
+            hint = (f" (a recording that did not end cleanly, or a file cut short: `rosbag "
+                    f"reindex {path}` rebuilds its index)") if fmt == "ros1" and (
+                "not indexed" in text or "index looks damaged" in text) else ""
             raise LogFormatError(path, f"unreadable {_kind(fmt)}: {_describe(err)}{hint}") \
                 from err
         # an sqlite3 storage file cut short still opens and lists its topics: its header's page

@@ -569,6 +569,14 @@ class LinesRun:
                     f"the log's TF does not reach the scans' frame "
                     f"({fr.describe(body, frame)}); sensor offsets {', '.join(assumed)} were "
                     "assumed: give the head's joint states, the transform or the sensor_* keys")
+            elif frame and (which := [k for k in assumed
+                                      if mode != "fixed" or k in ("l_m", "e_m", "yaw_rad")]):
+                # no TF at all: where the scanner sits and where it faces is a guess, and a
+                # scanner mounted backwards tracks a world turned by π (as ICP's camera at its
+                # default pose is degraded)
+                self.degraded.append(
+                    f"the log has no TF and the config no {', '.join('sensor_' + k for k in which)}"
+                    f": {what} was assumed; give the transform ({body} -> {frame}) or those keys")
         over = [k for k, s in source.items() if s == "config"]
         if over and tf:
             self.notes.append(f"sensor offsets {', '.join(over)} from the config, not TF")
@@ -636,6 +644,12 @@ class LinesRun:
         them)."""
         tcfg = self.tracker.config
         if tcfg.range_sigma != "auto":
+            if tcfg.range_sigma == "intensity" and not len(scan.intensities):
+                fb = (f"{tcfg.sigma_fixed_m:g} m (tracker.sigma_fixed_m)"
+                      if tcfg.range_sigma_fallback == "fixed" else
+                      f"a + b r + c r², {tcfg.sigma_quadratic} (tracker.sigma_quadratic)")
+                self.notes.append(f"tracker.range_sigma = intensity, but the scans carry no "
+                                  f"intensities: range σ {fb}, the range_sigma_fallback")
             return
         model = "fixed" if self.head_mode == "fixed" else "intensity"
         self.tracker.config = replace(tcfg, range_sigma=model)

@@ -92,6 +92,15 @@ def test_truncated(tmp_path, fmt, name, kw):
     assert "\n" not in str(exc.value)
 
 
+def test_a_ros1_bag_cut_short_says_how_to_rebuild_its_index(tmp_path):
+    p = _poses(tmp_path / "cut.bag", "ros1")
+    data = p.read_bytes()
+    p.write_bytes(data[: len(data) * 2 // 3])
+    with pytest.raises(LogFormatError, match=re.escape(f"`rosbag reindex {p}`")) as exc:
+        _read_all(p)
+    assert exc.value.exit_code == 3
+
+
 def test_a_ros2_mcap_bag_cut_short_is_read_up_to_the_cut(tmp_path, caplog):
     """rosbags cannot open a bag whose MCAP storage lost its summary; the storage file itself
     is read up to the cut (as a plain MCAP file is), with a warning naming it."""

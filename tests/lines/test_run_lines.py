@@ -645,3 +645,38 @@ def test_scans_stamped_back_in_time_are_said(building_msgs, tmp_path: Path) -> N
     m = _planar_run(tmp_path, "back", out, side)
     assert m["counts"]["scans_overlapping"] == 2
     assert any(n.startswith("2 scans started before the previous one ended") for n in m["notes"])
+
+
+def test_a_scanner_without_tf_is_degraded_until_its_mount_is_given(building_msgs,
+                                                                     tmp_path: Path) -> None:
+    """No TF at all: the scanner is taken at the body origin facing forward, which for a
+    scanner mounted backwards is a world turned by π, so the run says it is a guess
+    (degraded); giving the mount as config keys makes it complete again."""
+    msgs, side = building_msgs
+    bare = [m for m in msgs if m[0] != "/tf_static"]
+    log = write(tmp_path / "bare.mcap", bare, side)
+    res = scanloc("run", log, "--pipeline", "lines", "--preset", "planar", "--no-plots",
+                  "--out", tmp_path / "o")
+    assert res.exit_code == 0, res.output
+    m = manifest(tmp_path / "o")
+    assert m["status"] == "degraded"
+    assert any(d.startswith("the log has no TF and the config no sensor_l_m, sensor_e_m, "
+                            "sensor_yaw_rad") for d in m["degraded"])
+    res = scanloc("run", log, "--pipeline", "lines", "--preset", "planar", "--no-plots",
+                  "--set", "sensor_l_m=0.2", "--set", "sensor_e_m=0.05",
+                  "--set", f"sensor_yaw_rad={math.radians(1.0)}", "--out", tmp_path / "k")
+    assert res.exit_code == 0, res.output
+    assert manifest(tmp_path / "k")["status"] == "complete"
+
+
+def test_the_intensity_model_without_intensities_says_its_fallback(building_msgs,
+                                                                    tmp_path: Path) -> None:
+    msgs, side = building_msgs
+    none = [(topic, t, dataclasses.replace(rec, intensities=np.zeros(0, np.float32))
+             if topic == "/scan" else rec) for topic, t, rec in msgs]
+    log = write(tmp_path / "noint.mcap", none, side)
+    res = scanloc("run", log, "--pipeline", "lines", "--preset", "planar", "--no-plots",
+                  "--set", "tracker.range_sigma=intensity", "--out", tmp_path / "o")
+    assert res.exit_code == 0, res.output
+    assert any("range_sigma = intensity, but the scans carry no intensities: range σ 0.02 m"
+               in n for n in manifest(tmp_path / "o")["notes"])
