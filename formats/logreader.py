@@ -283,11 +283,24 @@ class _McapBackend:
             self._summary = None
             self._reader = None
         self._factories = [Ros2DecoderFactory(), Ros1DecoderFactory()]
+        # --skip-bad: a damaged chunk of an indexed file is skipped and reading goes on with
+        # the next one (``skipped``: why, one entry a chunk); else reading stops there
+        self.skip_chunks = False
+        self.skipped: list[str] = []
         self._decoders: dict[int, Callable[[bytes], Any]] = {}
         self._no_decoder: dict[int, str] = {}  # channel id -> why its schema is unusable
 
     def close(self) -> None:
         self._file.close()
+
+    def _skip_chunk(self, chunk: Any, err: Exception) -> None:
+        """``mcap_chunks``' bad-chunk hook: a damaged chunk is noted and skipped."""
+        if not isinstance(err, MCAP_READ_ERRORS):
+            raise err
+        why = (f"unreadable MCAP chunk at byte {chunk.chunk_start_offset} (log time "
+               f"{chunk.message_start_time}..{chunk.message_end_time} ns): {_describe(err)}")
+        log.warning("%s: %s; skipped, reading on with the next chunk (--skip-bad)", self.path, why)
+        self.skipped.append(why)
 
     def topics(self) -> list[TopicInfo]:
         s = self._summary
@@ -314,7 +327,9 @@ class _McapBackend:
                 # chunks that do not overlap in time: read in order, the next one decompressed
                 # ahead (formats.mcap_chunks); else the library's merge
                 try:
-                    fast = mcap_chunks.messages_in_log_time(self.path, self._summary, topics) \
+                    fast = mcap_chunks.messages_in_log_time(
+                        self.path, self._summary, topics,
+                        on_bad_chunk=self._skip_chunk if self.skip_chunks else None) \
                         if log_time_order else None
                 except MCAP_READ_ERRORS as err:  # a chunk index naming a channel that is not
                     raise LogFormatError(self.path, f"unreadable MCAP region: "
@@ -670,9 +685,16 @@ class Log:
         self.read_error: str | None = None  # set when skip_bad stopped at an unreadable region
         self._backend: _McapBackend | _RosbagsBackend = (
             _McapBackend(path) if self.format == "mcap" else self._rosbags_backend(path))
+        if isinstance(self._backend, _McapBackend):
+            self._backend.skip_chunks = skip_bad
         self._topics: list[TopicInfo] | None = None
         self._rejected: set[tuple[str, int]] = set()
         self._peeked: dict[str, Any] = {}
+
+    @property
+    def skipped_regions(self) -> list[str]:
+        """With ``skip_bad``: the damaged MCAP chunks skipped (reading went on after each)."""
+        return list(getattr(self._backend, "skipped", []))
 
     def _rosbags_backend(self, path: Path) -> _McapBackend | _RosbagsBackend:
         """rosbags for ROS 1 and ROS 2 bags; a ROS 2 bag whose one MCAP storage file rosbags

@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import io
 import operator
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
@@ -89,19 +89,26 @@ def _read_chunk(f: io.BufferedReader, ci: ChunkIndex, channels: dict[int, Any],
 
 
 def messages_in_log_time(path: Path, summary: Any, topics: Iterable[str] | None,
-                         validate_crc: bool = True) -> Iterator[tuple[Any, Any, Message]] | None:
+                         validate_crc: bool = True,
+                         on_bad_chunk: Callable[[ChunkIndex, Exception], None] | None = None,
+                         ) -> Iterator[tuple[Any, Any, Message]] | None:
     """``(schema, channel, message)`` of ``topics`` in log-time order, as
     ``iter_messages(topics, log_time_order=True)`` yields them, or ``None`` when the chunks
-    overlap in time (:func:`chunks_in_time_order`)."""
+    overlap in time (:func:`chunks_in_time_order`).
+
+    ``on_bad_chunk``: called with a chunk whose read raised and the error; it re-raises what
+    is not a damaged chunk, else reading goes on with the next chunk (the summary indexes them
+    all). Without it the error is raised after the earlier chunks' messages."""
     chunks = chunks_in_time_order(summary, topics) if breakup_chunk is not None else None
     if chunks is None:
         return None
     return _iterate(path, summary, chunks, None if topics is None else set(topics),
-                    validate_crc)
+                    validate_crc, on_bad_chunk)
 
 
 def _iterate(path: Path, summary: Any, chunks: list[ChunkIndex], wanted: set[str] | None,
-             validate_crc: bool) -> Iterator[tuple[Any, Any, Message]]:
+             validate_crc: bool, on_bad_chunk: Callable[[ChunkIndex, Exception], None] | None,
+             ) -> Iterator[tuple[Any, Any, Message]]:
     if not chunks:
         return
     schemas, channels = summary.schemas, summary.channels
@@ -114,7 +121,13 @@ def _iterate(path: Path, summary: Any, chunks: list[ChunkIndex], wanted: set[str
     try:
         for k in range(len(chunks)):
             assert pending is not None
-            msgs = pending.result()  # a damaged chunk raises here, after the earlier ones
+            try:
+                msgs = pending.result()  # a damaged chunk raises here, after the earlier ones
+            except Exception as err:
+                if on_bad_chunk is None:
+                    raise
+                on_bad_chunk(chunks[k], err)  # re-raises what is not a damaged chunk
+                msgs = []
             pending = read(k + 1) if k + 1 < len(chunks) else None
             for m in msgs:
                 channel = channels[m.channel_id]

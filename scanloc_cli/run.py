@@ -235,6 +235,7 @@ def run_pipeline(spec: registry.PipelineSpec, log_path: Path, cfg: Any, options:
                     status, error = "partial", err
                 stats = {t: s.as_dict() for t, s in log.stats.items()}
                 read_error = getattr(log, "read_error", None)
+                skipped = list(getattr(log, "skipped_regions", []))
                 try:
                     result = runner.result()
                 except PipelineError as err:
@@ -249,6 +250,9 @@ def run_pipeline(spec: registry.PipelineSpec, log_path: Path, cfg: Any, options:
                     # --skip-bad stopped at an unreadable region: the result is the part before it
                     degraded.append(f"reading stopped at an unreadable part of the log "
                                     f"({read_error}); the result covers what came before it")
+                if skipped:
+                    degraded.append(f"{len(skipped)} unreadable part(s) of the log skipped "
+                                    f"(first: {skipped[0]}); the result lacks their messages")
                 if error is None and (result.failed or degraded):
                     status = "degraded"
                     if result.failed:
@@ -257,6 +261,7 @@ def run_pipeline(spec: registry.PipelineSpec, log_path: Path, cfg: Any, options:
                     "status": status,
                     "error": None if error is None else str(error) or type(error).__name__,
                     "read_error": None if read_error is None else str(read_error),
+                    "skipped_regions": skipped,
                     "degraded": degraded,
                     "roles": roles, "roles_read": sorted(read),
                     "notes": result.notes, "counts": result.counts, **result.manifest}

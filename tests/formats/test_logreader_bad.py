@@ -154,15 +154,36 @@ def test_corrupt_chunk(tmp_path, fmt, name, kw):
     assert "region" in str(exc.value) and "\n" not in str(exc.value)
 
 
-@pytest.mark.parametrize("fmt,name,kw", [CORRUPTIBLE[0], CORRUPTIBLE[2]])
-def test_corrupt_chunk_with_skip_bad_stops_and_records(tmp_path, fmt, name, kw):
-    p = _poses(tmp_path / name, fmt, **kw)
-    _corrupt_second_chunk(p, fmt)
+def test_corrupt_chunk_with_skip_bad_stops_and_records(tmp_path):
+    """A ROS 2 bag (rosbags reads it): reading stops at the damaged chunk."""
+    p = _poses(tmp_path / "c2", "ros2", ros2_storage="mcap")
+    _corrupt_second_chunk(p, "ros2")
     got, log = _read_all(p, skip_bad=True)
-    kind = "MCAP" if fmt == "mcap" else "ROS 2 bag"
-    assert log.read_error is not None and f"unreadable {kind} region" in log.read_error
+    assert log.read_error is not None and "unreadable ROS 2 bag region" in log.read_error
     assert 0 < len(got) < 400
     assert log.stats["/mocap/pose"].used == len(got)
+
+
+def test_a_damaged_mcap_chunk_is_skipped_and_reading_goes_on(tmp_path):
+    """An indexed MCAP file: with skip_bad the damaged chunk is skipped and every other chunk
+    is read (its summary indexes them); without, reading stops there."""
+    p = _poses(tmp_path / "c.mcap")
+    with p.open("rb") as f:
+        summary = make_reader(f).get_summary()
+    second = sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset)[1]
+    _corrupt_second_chunk(p, "mcap")
+    got, log = _read_all(p, skip_bad=True)
+    assert log.read_error is None
+    assert len(log.skipped_regions) == 1
+    assert f"unreadable MCAP chunk at byte {second.chunk_start_offset}" in log.skipped_regions[0]
+    xs = [m.record.position[0] for m in got]
+    lost = [i for i in range(400) if float(i) not in xs]
+    t_lost = [1_000 + i for i in lost]
+    assert lost and min(t_lost) >= second.message_start_time
+    assert max(t_lost) <= second.message_end_time
+    assert xs == sorted(xs) and len(xs) + len(lost) == 400
+    with pytest.raises(LogFormatError, match="unreadable MCAP region"):
+        _read_all(p)
 
 
 def test_unknown_type_on_requested_topic(tmp_path):
