@@ -512,7 +512,8 @@ def _grow_keep(X, P, RAY, j, gox, goy, gal, gr, gR, n_test, ng, tmp, beam):
 
 @njit(cache=True)
 def _grow_refuse(X, P, RAY, RP, LM, st, nupd, fid, ev, nev, nis_out, nnis, alive, j, jfid,
-                 gox, goy, gal, gr, gR, gcf, gk, gnis, ng, n_test, smin, rmin, rmax, ray_min_sin, rj, tmp,
+                 gox, goy, gal, gr, gR, gcf, gk, gnis, ng, n_test, smin, rmin, rmax, ray_min_sin,
+                 rj, tmp,
                  beam, rec_fid, counts, bpx, bpy, box, boy, bal, bcf, nbuf, nmax):
     """The held growth failed its test: the samples before the turn (:func:`_grow_keep`) are
     applied, the rest go to the bootstrap window; returns the window's new size."""
@@ -520,7 +521,8 @@ def _grow_refuse(X, P, RAY, RP, LM, st, nupd, fid, ev, nev, nis_out, nnis, alive
         keep = _grow_keep(X, P, RAY, j, gox, goy, gal, gr, gR, n_test, ng, tmp, beam)
         if keep > 0:
             ng = _grow_commit(X, P, RAY, RP, LM, st, nupd, fid, ev, nev, nis_out, nnis, j, gox,
-                              goy, gal, gr, gR, gcf, gk, gnis, ng, keep, smin, rmin, rmax, ray_min_sin, rj,
+                              goy, gal, gr, gR, gcf, gk, gnis, ng, keep, smin, rmin, rmax,
+                              ray_min_sin, rj,
                               tmp)
     return _grow_reject(gox, goy, gal, gr, gcf, gk, ng, rec_fid, counts, bpx, bpy, box, boy,
                         bal, bcf, nbuf, nmax)
@@ -606,7 +608,7 @@ def run_scan(dt, theta_p, theta_h, ranges, sig_coef, valid, v, w, geom, fpar, ip
             |sin(beam, line)| of a bounding ray set by a measurement, σ_min (m), the growth
             test's χ²(1) bound, and the NIS bound under which a gate failure that stops a
             held growth joins its test as evidence of a turn, and the span [range_min,
-            range_max] whose cut each sample's model takes (:func:`span_truncation`; 0, inf:
+            range_max] whose cut each sample's model takes (:func:`span_truncation`; −inf, inf:
             none).
         ipar: ``(4,)`` n (fewest bootstrap samples), split misses, most bootstrap samples,
             m of the growth test (0: no test, a feature grows at once as in the paper).
@@ -946,12 +948,14 @@ def run_scan(dt, theta_p, theta_h, ranges, sig_coef, valid, v, w, geom, fpar, ip
             if alive[gj] == 1 and fid[gj] == gfid and \
                     _grow_test(X, P, RAY, gj, gox, goy, gal, gr, gR, n_test, tmp) <= grow_t2:
                 _grow_commit(X, P, RAY, RP, LM, st, nupd, fid, ev, nev, nis_out, nnis, gj,
-                             gox, goy, gal, gr, gR, gcf, gk, gnis, ng, ng, smin, rmin, rmax, ray_min_sin, rj,
+                             gox, goy, gal, gr, gR, gcf, gk, gnis, ng, ng, smin, rmin, rmax,
+                             ray_min_sin, rj,
                              tmp)
             else:
                 nbuf = _grow_refuse(X, P, RAY, RP, LM, st, nupd, fid, ev, nev, nis_out, nnis,
                                     alive, gj, gfid, gox, goy, gal, gr, gR, gcf, gk, gnis, ng,
-                                    n_test, smin, rmin, rmax, ray_min_sin, rj, tmp, beam2, rec_fid, counts,
+                                    n_test, smin, rmin, rmax, ray_min_sin, rj, tmp, beam2,
+                                    rec_fid, counts,
                                     bpx, bpy, box, boy, bal, bcf, nbuf, nmax)
             ng = 0
             gj = -1
@@ -1074,7 +1078,8 @@ def run_scan(dt, theta_p, theta_h, ranges, sig_coef, valid, v, w, geom, fpar, ip
                 if alive[gj] == 1 and fid[gj] == gfid and \
                         _grow_test(X, P, RAY, gj, gox, goy, gal, gr, gR, ng, tmp) <= grow_t2:
                     _grow_commit(X, P, RAY, RP, LM, st, nupd, fid, ev, nev, nis_out, nnis, gj,
-                                 gox, goy, gal, gr, gR, gcf, gk, gnis, ng, ng, smin, rmin, rmax, ray_min_sin,
+                                 gox, goy, gal, gr, gR, gcf, gk, gnis, ng, ng, smin, rmin, rmax,
+                                 ray_min_sin,
                                  rj, tmp)
                 else:
                     nbuf = _grow_refuse(X, P, RAY, RP, LM, st, nupd, fid, ev, nev, nis_out,
@@ -1175,11 +1180,13 @@ def run_scan(dt, theta_p, theta_h, ranges, sig_coef, valid, v, w, geom, fpar, ip
         if alive[gj] == 1 and fid[gj] == gfid and \
                 _grow_test(X, P, RAY, gj, gox, goy, gal, gr, gR, ng, tmp) <= grow_t2:
             _grow_commit(X, P, RAY, RP, LM, st, nupd, fid, ev, nev, nis_out, nnis, gj, gox,
-                         goy, gal, gr, gR, gcf, gk, gnis, ng, ng, smin, rmin, rmax, ray_min_sin, rj, tmp)
+                         goy, gal, gr, gR, gcf, gk, gnis, ng, ng, smin, rmin, rmax, ray_min_sin,
+                         rj, tmp)
         else:
             nbuf = _grow_refuse(X, P, RAY, RP, LM, st, nupd, fid, ev, nev, nis_out, nnis, alive,
                                 gj, gfid, gox, goy, gal, gr, gR, gcf, gk, gnis, ng, ng, smin,
-                                rmin, rmax, ray_min_sin, rj, tmp, beam2, rec_fid, counts, bpx, bpy, box, boy,
+                                rmin, rmax, ray_min_sin, rj, tmp, beam2, rec_fid, counts, bpx,
+                                bpy, box, boy,
                                 bal, bcf, nbuf, nmax)
     return nbuf
 
