@@ -23,7 +23,7 @@ from pipelines.common.checks import (
 )
 from pipelines.lines.config import LinesConfig
 
-ODOMETRY_SOURCES = ("auto", "odom", "wheel_encoders")
+ODOMETRY_SOURCES = ("auto", "odom", "wheel_encoders", "none")
 ODOM_TWIST_MODES = ("instant", "interval")
 HEAD_MODES = ("auto", "joint", "tf", "fixed")
 MAX_PLOT_SCANS = 12  # scan figures drawn at most (each is a two-panel figure)
@@ -39,8 +39,10 @@ class LinesRunConfig:
         odometry: where V_R and θ̇_R come from: ``auto`` (``/odom`` when the log has it, else
             wheel encoders), ``odom`` (``nav_msgs/Odometry`` twist, body frame) or
             ``wheel_encoders`` (``JointState`` cumulative counts of the joints ``*left*`` and
-            ``*right*``, with κ1, κ2). Each scan gets the time average over the span from the
-            previous scan's last sample to its own last sample.
+            ``*right*``, with κ1, κ2) or ``none`` (a still platform, e.g. a scanner on a tripod
+            or a parked robot: no odometry is read, the vehicle does not move, the dead-reckoned
+            pose stays at the origin with no covariance). Each scan gets the time average over
+            the span from the previous scan's last sample to its own last sample.
         odom_twist: what the twist of an ``Odometry`` message stamped t_i holds: ``instant``
             (the velocity at t_i, the message's definition: between two messages the twist is
             interpolated linearly, so the interval (t_{i−1}, t_i] gets the mean of the two) or

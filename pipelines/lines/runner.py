@@ -111,7 +111,10 @@ EVENT_COLUMNS: dict[str, tuple[tuple[int, ...], type]] = {
 
 
 def choose_odometry(cfg: LinesRunConfig, available: Mapping[str, str]) -> str:
-    """``odom`` or ``wheel_encoders`` (``auto``: ``odom`` first: its twist needs no κ1, κ2)."""
+    """``odom``, ``wheel_encoders`` (``auto``: ``odom`` first: its twist needs no κ1, κ2) or
+    ``none`` (a still platform, asked for by name only)."""
+    if cfg.odometry == "none":
+        return "none"
     if cfg.odometry != "auto":
         if cfg.odometry not in available:
             raise TopicError(f"odometry={cfg.odometry!r} requested but the log has no "
@@ -304,8 +307,9 @@ class LinesRun:
         self._t_last_ns: int | None = None  # the tracker's time: the last scan's last sample
         self._odom_pose: np.ndarray | None = None
         self._dead_reckoning = DeadReckoningCovariance(
-            cfg.odom_noise_v, cfg.odom_noise_omega, cfg.odom_scale_sigma,
-            cfg.odom_yaw_scale_sigma, cfg.odom_drift_sigma_radpm)
+            *((0.0,) * 5 if self.odometry_source == "none" else
+              (cfg.odom_noise_v, cfg.odom_noise_omega, cfg.odom_scale_sigma,
+               cfg.odom_yaw_scale_sigma, cfg.odom_drift_sigma_radpm)))
         self._odom_t_ns: int | None = None
         self._odom_initial: tuple[int, np.ndarray] | None = None
         self.world_frame = "odom"
@@ -357,6 +361,8 @@ class LinesRun:
             if record.time_increment < 0:
                 record, t_ns = in_time_order(record, t_ns)
                 self.counts["scans_reversed_in_time"] += 1
+            if self.odometry_source == "none":
+                self._still_until(int(t_ns), record)
             self._pending.append(_Pending(self._n_scans_in, int(t_ns), record))
             self._n_scans_in += 1
             self.counts["scans"] += 1
@@ -371,6 +377,17 @@ class LinesRun:
         self._latest_ns = max(self._latest_ns, int(t_ns))
         self._process(final=False)
         return used
+
+    def _still_until(self, t_ns: int, scan: r.LaserScan) -> None:
+        """``odometry = none``: the platform stands still through this scan's last sample."""
+        n = int(np.asarray(scan.ranges).shape[0])
+        end = t_ns + round(max(n - 1, 0) * max(float(scan.time_increment), 0.0) * 1e9)
+        if self._odom_initial is None:
+            self._odom_initial = (t_ns, np.zeros(3))
+            start = t_ns - 1
+        else:
+            start = self.twist.until_ns if self.twist.until_ns is not None else t_ns - 1
+        self.twist.add_interval(min(start, t_ns - 1), end, 0.0, 0.0)
 
     def _odom(self, t_ns: int, rec: r.Odometry) -> bool:
         tw = self._odom_twist.twist(int(t_ns), rec)  # from the poses when the twist is zero

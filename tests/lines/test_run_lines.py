@@ -680,3 +680,37 @@ def test_the_intensity_model_without_intensities_says_its_fallback(building_msgs
     assert res.exit_code == 0, res.output
     assert any("range_sigma = intensity, but the scans carry no intensities: range σ 0.02 m"
                in n for n in manifest(tmp_path / "o")["notes"])
+
+
+def test_a_still_scanner_without_odometry_runs_with_odometry_none(building_msgs,
+                                                                   tmp_path: Path) -> None:
+    """A scanner on a tripod: no odometry topic. The run stops naming ``odometry=none``; with
+    it every scan is taken from one pose, the dead-reckoned pose stays at the origin with no
+    covariance, and the walls seen are tracked where they are."""
+    msgs, side = building_msgs
+    first_scan = next(rec for topic, _, rec in msgs if topic == "/scan")
+    first_pose = next(rec for topic, _, rec in msgs if topic == "/mocap/pose")
+    still = []
+    for topic, t, rec in msgs:
+        if topic == "/odom":
+            continue
+        if topic == "/scan":
+            rec = dataclasses.replace(first_scan, header=dataclasses.replace(
+                first_scan.header, stamp_ns=rec.header.stamp_ns))
+        elif topic == "/mocap/pose":
+            rec = dataclasses.replace(first_pose, header=dataclasses.replace(
+                first_pose.header, stamp_ns=rec.header.stamp_ns))
+        still.append((topic, t, rec))
+    log = write(tmp_path / "still.mcap", still, side)
+    res = scanloc("run", log, "--pipeline", "lines", "--preset", "planar", "--no-plots",
+                  "--out", tmp_path / "no")
+    assert res.exit_code == 2 and "--set odometry=none" in res.output
+    res = scanloc("run", log, "--pipeline", "lines", "--preset", "planar", "--no-plots",
+                  "--set", "odometry=none", "--out", tmp_path / "o")
+    assert res.exit_code == 0, res.output
+    m = manifest(tmp_path / "o")
+    assert m["odometry_source"] == "none" and m["status"] == "complete"
+    odom = read_tum(tmp_path / "o" / "trajectory_odom.tum")
+    assert len(odom) == m["counts"]["scans"] and np.all(odom.xyz == odom.xyz[0])
+    s = m["lines_score"]
+    assert s["segments_tracked"] >= 3 and s["rho_error_mean_m"] < 0.01
