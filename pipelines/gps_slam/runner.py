@@ -74,6 +74,7 @@ FIX_COLUMNS: dict[str, tuple[tuple[int, ...], type]] = {
     "t_ns": ((), np.int64), "enu": ((3,), np.float64), "cov": ((3, 3), np.float64),
     "lla": ((3,), np.float64),
 }
+MAX_INPUT_GAP_NS = 60_000_000_000  # inputs further apart than this are not integrated
 UNKNOWN_ROTATION_VAR = math.pi ** 2  # a fix says nothing about the attitude: 1σ = 180°
 MAX_SPECIFIC_FORCE_MPS2 = 400.0  # about 40 g: beyond any IMU's range
 MAX_START_TILT_DEG = 30.0  # a wheeled robot starts near level: more is a rotated, untransformed IMU
@@ -686,6 +687,14 @@ class GpsSlamRun:
         assert self.ins is not None
         if t_ns < self.ins.t_ns:
             return False  # before the filter's time: it cannot be applied
+        if t_ns - self.ins.t_ns > MAX_INPUT_GAP_NS:
+            # every input silent this long is a header stamp off by hours (a clock glitch: one
+            # such IMU message made the strapdown integrate a year in 50 ms steps) or a paused
+            # recording; neither is dead-reckoned through
+            raise DataError(f"{role} message stamped {(t_ns - self.ins.t_ns) / 1e9:.1f} s after "
+                            f"the filter's time; inputs more than {MAX_INPUT_GAP_NS / 1e9:g} s "
+                            "apart are not integrated (a header stamp off, or a recording "
+                            "paused); --skip-bad skips such a message")
         if role == "imu":
             R_bi = self._imu_extrinsic(record.header.frame_id)
             w = R_bi @ np.asarray(record.angular_velocity, dtype=np.float64)

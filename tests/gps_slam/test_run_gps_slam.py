@@ -422,3 +422,28 @@ def test_an_imu_that_reports_in_g_is_read_as_g_and_a_gravity_free_one_is_refused
     assert not any("taken as g" in n for n in m["notes"])  # said, not guessed
     np.testing.assert_array_equal(read_tum(tmp_path / "said" / "trajectory_ekfi.tum").xyz,
                                   read_tum(tmp_path / "g" / "trajectory_ekfi.tum").xyz)
+
+
+def test_one_input_stamped_a_year_ahead_stops_or_is_skipped(sim, tmp_path: Path) -> None:
+    """A header-stamp glitch: one IMU message a year late (it had the strapdown integrate the
+    year in 50 ms steps: the run hung). Now a data error naming it, with the partial result;
+    --skip-bad skips it and the run equals the clean one."""
+    imu = next(topic for topic, _, rec in sim if isinstance(rec, r.Imu))
+    year_ns = 365 * 86_400 * 10**9
+    msgs, done = [], False
+    for topic, t, rec in sim:
+        if topic == imu and not done and t > sim[0][1] + 20 * 10**9:
+            rec = dataclasses.replace(rec, header=dataclasses.replace(
+                rec.header, stamp_ns=rec.header.stamp_ns + year_ns))
+            done = True
+        msgs.append((topic, t, rec))
+    log = write(tmp_path / "glitch.mcap", msgs)
+    res = scanloc("run", log, "--pipeline", "gps-slam", "--origin", ORIGIN, "--no-plots",
+                  "--out", tmp_path / "stop")
+    assert res.exit_code == 3 and "Traceback" not in res.output
+    assert "after the filter's time; inputs more than 60 s apart are not integrated" in res.output
+    assert json.loads((tmp_path / "stop" / "manifest.json").read_text())["status"] == "partial"
+    m = run_ok(log, tmp_path / "skip", "--no-plots", "--skip-bad")
+    assert m["topics"][imu]["bad"] == 1
+    clean = read_tum(tmp_path / "skip" / "trajectory_ekfi.tum")
+    assert clean.t_ns[-1] - clean.t_ns[0] < 2 * DURATION_S * 1e9
