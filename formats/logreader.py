@@ -251,11 +251,17 @@ def _not_a_bag_folder(path: Path) -> str:
     return f"{path}: a folder without metadata.yaml is not a ROS 2 bag"
 
 
+def _ros2_storage_files(path: Path) -> list[Path]:
+    """The storage files a ROS 2 bag folder's ``metadata.yaml`` lists (raises what reading and
+    indexing it raise: OSError, yaml.YAMLError, KeyError, TypeError, AttributeError)."""
+    meta = yaml.safe_load((path / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    return [path / rel for rel in meta.get("relative_file_paths", [])]
+
+
 def _single_mcap_storage(path: Path) -> Path | None:
     """The bag folder's storage file when metadata.yaml lists exactly one and it is MCAP."""
     try:
-        meta = yaml.safe_load((path / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
-        files = [path / rel for rel in meta.get("relative_file_paths", [])]
+        files = _ros2_storage_files(path)
     except (OSError, yaml.YAMLError, KeyError, TypeError, AttributeError):
         return None
     if len(files) != 1 or files[0].suffix != ".mcap" or not files[0].is_file():
@@ -268,7 +274,7 @@ def _single_mcap_storage(path: Path) -> Path | None:
 
 
 class _McapBackend:
-    def __init__(self, path: Path) -> None:
+    def __init__(self, path: Path, skip_chunks: bool = False) -> None:
         self.path = path
         self._file = path.open("rb")
         self.cut_short: str | None = None  # why the summary is unusable (a recording cut short)
@@ -285,7 +291,7 @@ class _McapBackend:
         self._factories = [Ros2DecoderFactory(), Ros1DecoderFactory()]
         # --skip-bad: a damaged chunk of an indexed file is skipped and reading goes on with
         # the next one (``skipped``: why, one entry a chunk); else reading stops there
-        self.skip_chunks = False
+        self.skip_chunks = skip_chunks
         self.skipped: list[str] = []
         self._decoders: dict[int, Callable[[bytes], Any]] = {}
         self._no_decoder: dict[int, str] = {}  # channel id -> why its schema is unusable
@@ -540,10 +546,8 @@ def _ros2_ranges(path: Path) -> dict[str, tuple[int | None, int | None]]:
     Raises:
         LogFormatError: a storage file's index or table cannot be read.
     """
-    meta = yaml.safe_load((path / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
     ranges: dict[str, tuple[int | None, int | None]] = {}
-    for rel in meta.get("relative_file_paths", []):
-        storage = path / rel
+    for storage in _ros2_storage_files(path):
         if storage.suffix == ".db3":
             try:
                 con = sqlite3.connect(f"file:{storage}?mode=ro", uri=True)
@@ -684,9 +688,7 @@ class Log:
         self.stats: dict[str, TopicStats] = {}
         self.read_error: str | None = None  # set when skip_bad stopped at an unreadable region
         self._backend: _McapBackend | _RosbagsBackend = (
-            _McapBackend(path) if self.format == "mcap" else self._rosbags_backend(path))
-        if isinstance(self._backend, _McapBackend):
-            self._backend.skip_chunks = skip_bad
+            _McapBackend(path, skip_bad) if self.format == "mcap" else self._rosbags_backend(path))
         self._topics: list[TopicInfo] | None = None
         self._rejected: set[tuple[str, int]] = set()
         self._peeked: dict[str, Any] = {}
@@ -709,7 +711,7 @@ class Log:
             log.warning("%s: %s; reading its MCAP storage file %s directly", path, err.reason,
                         storage.name)
             self.path = storage
-            return _McapBackend(storage)
+            return _McapBackend(storage, self.skip_bad)
 
     def close(self) -> None:
         self._backend.close()

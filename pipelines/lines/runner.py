@@ -384,10 +384,9 @@ class LinesRun:
         end = t_ns + round(max(n - 1, 0) * max(float(scan.time_increment), 0.0) * 1e9)
         if self._odom_initial is None:
             self._odom_initial = (t_ns, np.zeros(3))
-            start = t_ns - 1
-        else:
-            start = self.twist.until_ns if self.twist.until_ns is not None else t_ns - 1
-        self.twist.add_interval(min(start, t_ns - 1), end, 0.0, 0.0)
+        until = self.twist.until_ns  # still since then: the gap between scans is covered too
+        self.twist.add_interval(t_ns - 1 if until is None else min(until, t_ns - 1), end,
+                                0.0, 0.0)
 
     def _odom(self, t_ns: int, rec: r.Odometry) -> bool:
         tw = self._odom_twist.twist(int(t_ns), rec)  # from the poses when the twist is zero
